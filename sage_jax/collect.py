@@ -1,0 +1,44 @@
+"""Collect scripted demonstrations of a simulated task into a dataset directory.
+
+    python -m sage_jax.collect --task push_buttons --episodes 150 --out runs/push_buttons/data
+
+Resumable: rerunning with the same flags continues to --episodes. Labels are the
+simulator's ground-truth stages (source "sim").
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+
+from absl import app, flags
+
+from sage_jax.sim.registry import list_tasks
+
+_TASK = flags.DEFINE_string("task", "push_buttons", f"task[:variant], one of: {', '.join(list_tasks())}")
+_EPISODES = flags.DEFINE_integer("episodes", 150, "total episodes the dataset should hold")
+_OUT = flags.DEFINE_string("out", None, "dataset directory (created, or continued if it exists)")
+_WORKERS = flags.DEFINE_integer("workers", 2, "parallel worker processes (1 = in this process)")
+_IMAGE_SIZE = flags.DEFINE_integer("image_size", 96, "wrist camera resolution (square, pixels)")
+_BOUNDARY = flags.DEFINE_enum("boundary", "post_placement", ["post_placement", "pre_grasp"],
+                              "stage-boundary definition of the labels (pre_grasp: sort_blocks only)")
+_SEED = flags.DEFINE_integer("seed", 0, "base seed; episode i's seed depends only on (seed, i)")
+
+
+def main(argv) -> None:
+    del argv
+    from sage_jax.sim.collect_lib import collect
+
+    if not _OUT.value:
+        raise app.UsageError("flag --out: give the dataset directory")
+    try:
+        summary = collect(_TASK.value, _EPISODES.value, _OUT.value, workers=_WORKERS.value,
+                          image_size=_IMAGE_SIZE.value, boundary=_BOUNDARY.value, seed=_SEED.value)
+    except ValueError as e:
+        print(f"error: {e}", file=sys.stderr)
+        sys.exit(2)
+    print(json.dumps(summary))
+
+
+if __name__ == "__main__":
+    app.run(main)

@@ -1,0 +1,111 @@
+"""The full set of config fields with their defaults; every file in configs/ starts here.
+
+Paper values without published numbers are chosen here and documented:
+  model.state.lambda1 = 0.8   FiLM mix λ1: mostly the modulated feature, a residual of e_t keeps gradients healthy.
+  train.lambda2       = 1.0   weight of the diffusion loss against the state loss (both are O(1) at init).
+  diffusion.p_drop    = 0.2   probability of conditioning on e_t instead of m_t in training (CFG dropout).
+  diffusion.guidance_scale = 1.0  w in ε̃ = ε(m) + w (ε(m) − ε(e)).
+"""
+
+from __future__ import annotations
+
+import ml_collections
+
+
+def default_config() -> ml_collections.ConfigDict:
+    c = ml_collections.ConfigDict()
+    c.seed = 0
+    c.dataset = ""  # path of a dataset directory (sage_jax.data.dataset)
+
+    c.data = ml_collections.ConfigDict()
+    c.data.window = 8  # L: frames per window of the scanned state recurrence
+    c.data.rotation = "rot6d"  # 'rot6d' (network sees 6-D rotations) or 'none' (vectors used as stored)
+    c.data.crop = 84  # square crop in pixels (random in training, centre at evaluation); 0 = no crop
+    c.data.val_fraction = 0.1  # held-out episodes (deterministic split)
+    c.data.soft_label_delta_s = 0.0  # soft-label half-width δ in seconds (0 = hard labels)
+    c.data.initial_stage = 0  # stage prior at the start of an episode
+    c.data.max_episodes = 0  # use only the first N episodes (0 = all)
+    c.data.label_sources = "manual,sim,auto"  # episodes whose labels come from these sources train the state
+    c.data.episodes = "all"  # 'all', or 'labeled' (only fully labeled episodes of data.label_sources)
+
+    c.model = ml_collections.ConfigDict()
+    c.model.use_state = True  # False = the Diffusion Policy baseline (no stage branch)
+    c.model.use_diffusion = True  # False = the state transition network alone (auto-label model)
+    c.model.n_obs_steps = 2
+    c.model.horizon = 16
+    c.model.n_action_steps = 8
+    c.model.vision = ml_collections.ConfigDict()
+    c.model.vision.widths = (64, 128, 256, 512)
+    c.model.vision.blocks = (2, 2, 2, 2)
+    c.model.vision.stem_kernel = 7
+    c.model.vision.stem_stride = 2
+    c.model.vision.stem_pool = True
+    c.model.vision.num_keypoints = 32
+    c.model.vision.feature_dim = 64
+    c.model.vision.share_across_cameras = False
+    c.model.state = ml_collections.ConfigDict()
+    c.model.state.hidden_dim = 128
+    c.model.state.lambda1 = 0.8
+    c.model.unet = ml_collections.ConfigDict()
+    c.model.unet.down_dims = (256, 512, 1024)
+    c.model.unet.kernel_size = 5
+    c.model.unet.n_groups = 8
+    c.model.unet.step_embed_dim = 128
+
+    c.diffusion = ml_collections.ConfigDict()
+    c.diffusion.train_timesteps = 100
+    c.diffusion.beta_schedule = "squaredcos_cap_v2"
+    c.diffusion.clip_sample = True
+    c.diffusion.sampler = "ddim"  # 'ddim' or 'ddpm'
+    c.diffusion.inference_steps = 10
+    c.diffusion.guidance_scale = 1.0
+    c.diffusion.p_drop = 0.2
+
+    c.train = ml_collections.ConfigDict()
+    c.train.batch_size = 64
+    c.train.steps = 20000
+    c.train.lr = 1e-4
+    c.train.warmup_steps = 500
+    c.train.betas = (0.95, 0.999)
+    c.train.weight_decay = 1e-6
+    c.train.grad_clip = 10.0
+    c.train.ema_power = 0.75
+    c.train.ema_max = 0.9999
+    c.train.lambda2 = 1.0
+    c.train.state_input = "scheduled_sampling"  # or 'teacher_forcing'
+    c.train.scheduled_sampling_max = 0.5  # final probability of feeding the model's own previous estimate
+    c.train.scheduled_sampling_ramp = 0.3  # fraction of training over which it ramps up from 0
+    c.train.diffusion_frames = 1  # last window frames that get the diffusion loss
+    c.train.log_every = 50
+    c.train.checkpoint_every = 1000
+    c.train.keep_checkpoints = 3
+    c.train.max_steps_this_run = 0  # stop (with a checkpoint) after this many steps; rerun to continue. 0 = off
+    c.train.tensorboard = True
+    c.train.prefetch = 2
+    c.train.eval_episodes = 8  # held-out episodes scored (stage accuracy, action error) at the end
+
+    c.robot = ml_collections.ConfigDict()  # safety limits the robot runtime reads from the checkpoint
+    c.robot.workspace_low = (-0.9, -0.9, 0.0)
+    c.robot.workspace_high = (0.9, 0.9, 0.9)
+    c.robot.max_linear_speed = 0.25  # m/s
+    c.robot.max_angular_speed = 1.0  # rad/s
+    return c
+
+
+def parse_arg(arg: str | None, **defaults) -> ml_collections.ConfigDict:
+    """big_vision-style ``file.py:key=value,flag`` arguments, typed by the defaults."""
+    out = ml_collections.ConfigDict(defaults)
+    if not arg:
+        return out
+    for item in arg.split(","):
+        if not item:
+            continue
+        if "=" not in item:
+            key, value = item, "True"
+        else:
+            key, value = item.split("=", 1)
+        if key not in defaults:
+            raise ValueError(f"config argument {key!r} unknown; expected one of {sorted(defaults)}")
+        kind = type(defaults[key])
+        out[key] = (value.lower() in ("1", "true", "yes")) if kind is bool else kind(value)
+    return out

@@ -1,0 +1,69 @@
+"""Evaluate a checkpoint in closed loop on a simulated task (the paper's protocol).
+
+    python -m sage_jax.evaluate --checkpoint runs/push_buttons/ckpt --task push_buttons:distracting --trials 20
+    python -m sage_jax.evaluate --checkpoint runs/sort_blocks/ckpt --task sort_blocks --endless --trials 3
+    python -m sage_jax.evaluate --checkpoint runs/sort_blocks/ckpt --task sort_blocks --inject_states "0 0 1 1 0 1"
+
+Writes results.md / results.json (per-stage cumulative success), timelines/trial_NNN.png
+and, with --video, videos/trial_NNN.mp4 under --out (default: CHECKPOINT/eval/TASK).
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+from absl import app, flags
+
+from sage_jax.sim.registry import list_tasks
+
+_CHECKPOINT = flags.DEFINE_string("checkpoint", None, "checkpoint directory (sage_jax.policy.Policy.load)")
+_TASK = flags.DEFINE_string("task", None, f"task[:variant], one of: {', '.join(list_tasks())}")
+_TRIALS = flags.DEFINE_integer("trials", 20, "closed-loop trials (the paper uses 20)")
+_OUT = flags.DEFINE_string("out", None, "output directory (default: CHECKPOINT/eval/TASK)")
+_VIDEO = flags.DEFINE_bool("video", False, "write one MP4 per trial")
+_ENDLESS = flags.DEFINE_bool("endless", False, "endless protocol (sort_blocks): consecutive correct grasps, up to 50")
+_INJECT = flags.DEFINE_string("inject_states", None,
+                              'causality test: stage ids, one per segment/grasp, e.g. "0 0 1 1 0 1" (sort_blocks: 0 red, 1 blue)')
+_MAX_STEPS = flags.DEFINE_integer("max_steps", None, "step limit per trial (default: the task's)")
+_SEED = flags.DEFINE_integer("seed", 0, "base seed of the trial scenes")
+
+
+def main(argv) -> None:
+    del argv
+    from sage_jax.sim.evaluate_lib import evaluate
+    from sage_jax.sim.registry import parse_task
+
+    if not _CHECKPOINT.value:
+        raise app.UsageError("flag --checkpoint: give a checkpoint directory")
+    if not _TASK.value:
+        raise app.UsageError(f"flag --task: give one of {', '.join(list_tasks())}")
+    try:
+        parse_task(_TASK.value)
+    except ValueError as e:
+        print(f"error: flag --task: {e}", file=sys.stderr)
+        sys.exit(2)
+    try:
+        from sage_jax.policy import Policy
+    except ImportError as e:
+        print(f"error: sage_jax.policy is not available ({e})", file=sys.stderr)
+        sys.exit(2)
+    policy = Policy.load(_CHECKPOINT.value)
+    out = _OUT.value or str(Path(_CHECKPOINT.value) / "eval" / (_TASK.value.replace(":", "_")
+                                                               + ("_endless" if _ENDLESS.value else "")
+                                                               + ("_inject" if _INJECT.value else "")))
+    try:
+        summary = evaluate(policy, _TASK.value, _TRIALS.value, out, video=_VIDEO.value, endless=_ENDLESS.value,
+                           inject_states=_INJECT.value, max_steps=_MAX_STEPS.value, seed=_SEED.value,
+                           checkpoint=_CHECKPOINT.value)
+    except ValueError as e:
+        print(f"error: {e}", file=sys.stderr)
+        sys.exit(2)
+    print((Path(out) / "results.md").read_text())
+    print(json.dumps({"cumulative_success": summary["cumulative_success"],
+                      "seconds_per_trial": summary["seconds_per_trial"], "out": out}))
+
+
+if __name__ == "__main__":
+    app.run(main)

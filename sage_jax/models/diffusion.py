@@ -1,0 +1,127 @@
+"""Diffusion schedule, forward noising, DDPM/DDIM samplers, classifier-free guidance.
+
+Formulas follow DDPM (Ho et al. 2020) and DDIM (Song et al. 2021) as configured by
+Diffusion Policy: ``squaredcos_cap_v2`` betas, ε prediction, x0 clipped to [-1, 1],
+DDPM ``fixed_small`` variance, DDIM with eta = 0, ``set_alpha_to_one`` and no step offset.
+Every sampler is a ``lax.scan`` over the reverse timesteps carrying (x, rng).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Callable
+
+import numpy as np
+import jax
+import jax.numpy as jnp
+
+
+@dataclasses.dataclass(frozen=True)
+class Schedule:
+    """Per-timestep constants (float32 arrays of length num_train_timesteps)."""
+
+    betas: jax.Array
+    alphas: jax.Array
+    alphas_cumprod: jax.Array
+
+    @property
+    def num_train_timesteps(self) -> int:
+        return int(self.betas.shape[0])
+
+
+def squaredcos_cap_v2_betas(num_train_timesteps: int, max_beta: float = 0.999) -> np.ndarray:
+    """β_i = min(1 − ᾱ(t_{i+1}) / ᾱ(t_i), max_beta), ᾱ(t) = cos²((t + 0.008)/1.008 · π/2), t_i = i/N."""
+    def alpha_bar(t):
+        return math.cos((t + 0.008) / 1.008 * math.pi / 2) ** 2
+    n = num_train_timesteps
+    return np.array([min(1 - alpha_bar((i + 1) / n) / alpha_bar(i / n), max_beta) for i in range(n)], np.float64)
+
+
+def make_schedule(num_train_timesteps: int = 100, beta_schedule: str = "squaredcos_cap_v2") -> Schedule:
+    if beta_schedule == "squaredcos_cap_v2":
+        betas = squaredcos_cap_v2_betas(num_train_timesteps)
+    elif beta_schedule == "linear":
+        betas = np.linspace(1e-4, 0.02, num_train_timesteps, dtype=np.float64)
+    else:
+        raise ValueError(f"diffusion.beta_schedule={beta_schedule!r}: expected 'squaredcos_cap_v2' or 'linear'")
+    alphas = 1.0 - betas
+    return Schedule(jnp.asarray(betas, jnp.float32), jnp.asarray(alphas, jnp.float32),
+                    jnp.asarray(np.cumprod(alphas), jnp.float32))
+
+
+def add_noise(schedule: Schedule, x0, noise, timesteps):
+    """Forward process q(x_k | x_0): x_k = √ᾱ_k x_0 + √(1 − ᾱ_k) ε."""
+    abar = schedule.alphas_cumprod[timesteps].reshape((-1,) + (1,) * (x0.ndim - 1))
+    return jnp.sqrt(abar) * x0 + jnp.sqrt(1.0 - abar) * noise
+
+
+def guided_epsilon(eps_state, eps_agnostic, guidance_scale):
+    """Classifier-free guidance (SAGE): ε̃ = ε(m_t) + w (ε(m_t) − ε(e_t))."""
+    return eps_state + guidance_scale * (eps_state - eps_agnostic)
+
+
+def predict_x0(schedule: Schedule, x, eps, t, clip: bool = True):
+    abar = schedule.alphas_cumprod[t]
+    x0 = (x - jnp.sqrt(1.0 - abar) * eps) / jnp.sqrt(abar)
+    return jnp.clip(x0, -1.0, 1.0) if clip else x0
+
+
+def ddpm_step(schedule: Schedule, x, eps, t, noise, clip: bool = True):
+    """One ancestral DDPM step x_t -> x_{t-1} with the 'fixed_small' posterior variance."""
+    abar_t = schedule.alphas_cumprod[t]
+    abar_prev = jnp.where(t > 0, schedule.alphas_cumprod[jnp.maximum(t - 1, 0)], 1.0)
+    beta_t = schedule.betas[t]
+    x0 = predict_x0(schedule, x, eps, t, clip)
+    coef_x0 = jnp.sqrt(abar_prev) * beta_t / (1.0 - abar_t)
+    coef_xt = jnp.sqrt(schedule.alphas[t]) * (1.0 - abar_prev) / (1.0 - abar_t)
+    mean = coef_x0 * x0 + coef_xt * x
+    variance = jnp.maximum(beta_t * (1.0 - abar_prev) / (1.0 - abar_t), 1e-20)
+    return mean + jnp.where(t > 0, jnp.sqrt(variance), 0.0) * noise
+
+
+def ddim_timesteps(num_train_timesteps: int, num_inference_steps: int) -> np.ndarray:
+    """Descending timesteps (leading spacing, no offset): (arange(S) * (N // S))[::-1]."""
+    if not 1 <= num_inference_steps <= num_train_timesteps:
+        raise ValueError(f"diffusion.inference_steps={num_inference_steps}: expected 1..{num_train_timesteps}")
+    ratio = num_train_timesteps // num_inference_steps
+    return (np.arange(num_inference_steps) * ratio)[::-1].astype(np.int32)
+
+
+def ddim_step(schedule: Schedule, x, eps, t, t_prev, clip: bool = True):
+    """One deterministic DDIM step (eta = 0): x_prev = √ᾱ_prev x̂0 + √(1 − ᾱ_prev) ε; ᾱ_prev = 1 for t_prev < 0."""
+    abar_prev = jnp.where(t_prev >= 0, schedule.alphas_cumprod[jnp.maximum(t_prev, 0)], 1.0)
+    x0 = predict_x0(schedule, x, eps, t, clip)
+    return jnp.sqrt(abar_prev) * x0 + jnp.sqrt(1.0 - abar_prev) * eps
+
+
+EpsFn = Callable[[jax.Array, jax.Array], jax.Array]  # (x [B, T, A], t scalar int) -> ε [B, T, A]
+
+
+def sample_ddim(schedule: Schedule, eps_fn: EpsFn, x_init, num_inference_steps: int, clip: bool = True):
+    """Reverse DDIM chain as a lax.scan from x_T = x_init."""
+    ts = ddim_timesteps(schedule.num_train_timesteps, num_inference_steps)
+    ratio = schedule.num_train_timesteps // num_inference_steps
+    ts = jnp.asarray(ts)
+
+    def body(x, t):
+        eps = eps_fn(x, t)
+        return ddim_step(schedule, x, eps, t, t - ratio, clip), None
+
+    x, _ = jax.lax.scan(body, x_init, ts)
+    return x
+
+
+def sample_ddpm(schedule: Schedule, eps_fn: EpsFn, x_init, rng, clip: bool = True):
+    """Ancestral DDPM over all training timesteps as a lax.scan carrying (x, rng)."""
+    ts = jnp.arange(schedule.num_train_timesteps - 1, -1, -1, dtype=jnp.int32)
+
+    def body(carry, t):
+        x, key = carry
+        key, sub = jax.random.split(key)
+        eps = eps_fn(x, t)
+        x = ddpm_step(schedule, x, eps, t, jax.random.normal(sub, x.shape, x.dtype), clip)
+        return (x, key), None
+
+    (x, _), _ = jax.lax.scan(body, (x_init, rng), ts)
+    return x

@@ -1,0 +1,166 @@
+"""SAGE: the state transition network and the state-aware diffusion policy as one
+parameter container, and the pure functions that use it.
+
+`SAGE` (a Linen module) only holds parameters and names the pieces; the program is
+the functions below (`encode_observations`, `transition`, `epsilon`, `sample_actions`),
+each a pure function of ``(model, params, ...)`` so they compose under ``jit``/``scan``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Mapping, Sequence
+
+import jax
+import jax.numpy as jnp
+import flax.linen as nn
+
+from sage_jax.models import diffusion
+from sage_jax.models.state_transition import StateTransition
+from sage_jax.models.unet import ConditionalUnet1D
+from sage_jax.models.vision import ResNetEncoder
+
+
+@dataclasses.dataclass(frozen=True)
+class ModelSpec:
+    """Static architecture (hashable; built from ``config.model`` and the data spec)."""
+
+    cameras: tuple[str, ...]
+    proprio_dim: int  # model-space dimension (after the 6-D rotation transform)
+    action_dim: int  # model-space dimension
+    num_stages: int
+    n_obs_steps: int = 2
+    horizon: int = 16
+    use_state: bool = True
+    use_diffusion: bool = True  # False: the state transition network alone (the auto-label model)
+    # vision
+    vision_widths: tuple[int, ...] = (64, 128, 256, 512)
+    vision_blocks: tuple[int, ...] = (2, 2, 2, 2)
+    stem_kernel: int = 7
+    stem_stride: int = 2
+    stem_pool: bool = True
+    num_keypoints: int = 32
+    vision_feature_dim: int = 64
+    share_vision: bool = False
+    # state transition
+    state_hidden_dim: int = 128
+    lambda1: float = 0.8
+    # UNet
+    down_dims: tuple[int, ...] = (256, 512, 1024)
+    kernel_size: int = 5
+    n_groups: int = 8
+    step_embed_dim: int = 128
+
+    @property
+    def frame_feature_dim(self) -> int:
+        return len(self.cameras) * self.vision_feature_dim + self.proprio_dim
+
+    @property
+    def obs_feature_dim(self) -> int:
+        """Dimension of e_t (features of n_obs_steps frames, concatenated)."""
+        return self.n_obs_steps * self.frame_feature_dim
+
+
+class SAGE(nn.Module):
+    spec: ModelSpec
+
+    def setup(self):
+        s = self.spec
+        make = lambda name: ResNetEncoder(s.vision_widths, s.vision_blocks, s.stem_kernel, s.stem_stride,  # noqa: E731
+                                          s.stem_pool, s.num_keypoints, s.vision_feature_dim, name=name)
+        if s.share_vision:
+            shared = make("vision")
+            self.vision = {c: shared for c in s.cameras}
+        else:
+            self.vision = {c: make(f"vision_{c}") for c in s.cameras}
+        if s.use_state:
+            self.state_transition = StateTransition(s.num_stages, s.obs_feature_dim, s.state_hidden_dim, s.lambda1)
+        if s.use_diffusion:
+            self.noise_predictor = ConditionalUnet1D(s.action_dim, s.down_dims, s.kernel_size, s.n_groups,
+                                                     s.step_embed_dim)
+
+    def encode_frame(self, images: Mapping[str, jax.Array], proprio):
+        """Per-frame feature: vision keypoint features of each camera + proprioception. [N, F_frame]."""
+        feats = [self.vision[c](images[c]) for c in self.spec.cameras]
+        return jnp.concatenate(feats + [proprio], axis=-1)
+
+    def transition(self, prev_stage_probs, e):
+        return self.state_transition(prev_stage_probs, e)
+
+    def epsilon(self, x, timesteps, cond):
+        return self.noise_predictor(x, timesteps, cond)
+
+    def __call__(self, images, proprio, prev_stage_probs, x, timesteps):
+        """Touches every parameter (for init). images {cam: [N, H, W, 3]}, N = B * n_obs_steps."""
+        b = prev_stage_probs.shape[0]
+        f = self.encode_frame(images, proprio).reshape(b, -1)
+        cond = f
+        if self.spec.use_state:
+            cond, logits = self.transition(prev_stage_probs, f)
+            if not self.spec.use_diffusion:
+                return logits
+        return self.epsilon(x, timesteps, cond)
+
+
+def init_params(model: SAGE, rng, image_shapes: Mapping[str, Sequence[int]]):
+    """Initialise parameters for images of shape (H, W, 3) per camera (the crop size)."""
+    s = model.spec
+    n = s.n_obs_steps
+    images = {c: jnp.zeros((n,) + tuple(image_shapes[c]), jnp.float32) for c in s.cameras}
+    proprio = jnp.zeros((n, s.proprio_dim), jnp.float32)
+    prev = jnp.zeros((1, s.num_stages), jnp.float32)
+    x = jnp.zeros((1, s.horizon, s.action_dim), jnp.float32)
+    return model.init(rng, images, proprio, prev, x, jnp.zeros((1,), jnp.int32))["params"]
+
+
+def encode_frames(model: SAGE, params, images: Mapping[str, jax.Array], proprio):
+    """Vision encoder batched over all frames: images {cam: [B, F, H, W, 3]}, proprio [B, F, P] -> [B, F, F_frame]."""
+    b, f = proprio.shape[:2]
+    flat_images = {c: v.reshape((b * f,) + v.shape[2:]) for c, v in images.items()}
+    out = model.apply({"params": params}, flat_images, proprio.reshape(b * f, -1), method=SAGE.encode_frame)
+    return out.reshape(b, f, -1)
+
+
+def stack_observation_steps(frame_features, n_obs_steps: int):
+    """[B, L + n_obs - 1, F] -> e [B, L, n_obs * F]: e_t concatenates frames t-n_obs+1 .. t."""
+    length = frame_features.shape[1] - n_obs_steps + 1
+    return jnp.concatenate([frame_features[:, k:k + length] for k in range(n_obs_steps)], axis=-1)
+
+
+def transition_fn(model: SAGE, params):
+    """The state transition as a pure (ŝ_prev, e) -> (m, logits) function for lax.scan."""
+    def fn(prev, e):
+        return model.apply({"params": params}, prev, e, method=SAGE.transition)
+    return fn
+
+
+def epsilon(model: SAGE, params, x, timesteps, cond):
+    return model.apply({"params": params}, x, timesteps, cond, method=SAGE.epsilon)
+
+
+def sample_actions(model: SAGE, params, schedule: diffusion.Schedule, cond_state, cond_agnostic, rng, *,
+                   guidance_scale: float, num_inference_steps: int, sampler: str = "ddim", clip: bool = True):
+    """Sample normalised action chunks [B, horizon, A] conditioned on m_t (and e_t for guidance).
+
+    With ``cond_agnostic`` given and ``guidance_scale`` != 0 both branches run in one batched UNet call
+    per denoising step and are combined by `diffusion.guided_epsilon`.
+    """
+    s = model.spec
+    b = cond_state.shape[0]
+    rng_init, rng_chain = jax.random.split(rng)
+    x_init = jax.random.normal(rng_init, (b, s.horizon, s.action_dim), jnp.float32)
+    guided = cond_agnostic is not None and guidance_scale != 0.0
+    cond = jnp.concatenate([cond_state, cond_agnostic], 0) if guided else cond_state
+
+    def eps_fn(x, t):
+        xb = jnp.concatenate([x, x], 0) if guided else x
+        eps = epsilon(model, params, xb, jnp.full((xb.shape[0],), t, jnp.int32), cond)
+        if guided:
+            return diffusion.guided_epsilon(eps[:b], eps[b:], guidance_scale)
+        return eps
+
+    if sampler == "ddim":
+        return diffusion.sample_ddim(schedule, eps_fn, x_init, num_inference_steps, clip)
+    if sampler == "ddpm":
+        return diffusion.sample_ddpm(schedule, eps_fn, x_init, rng_chain, clip)
+    raise ValueError(f"diffusion.sampler={sampler!r}: expected 'ddim' or 'ddpm'")

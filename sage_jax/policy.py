@@ -1,0 +1,138 @@
+"""`Policy`: a trained SAGE loaded from a checkpoint alone, with its inference compiled
+ahead of time at load (the first real step is not a compile, and shape drift raises
+instead of recompiling).
+
+    policy = Policy.load("runs/push_buttons")
+    policy.reset()
+    out = policy.step({"rgb": {"camera0": frame}, "proprio": proprio}, sample_chunk=True)
+    out.stage_probs, out.action_chunk      # [K], [n_action_steps, 7] in the stored layout
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Mapping
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from sage_jax.data.transforms import DataTransform
+from sage_jax.inference import SamplingConfig, initial_carry, policy_step, stage_step
+from sage_jax.models import diffusion
+from sage_jax.models.sage import SAGE, init_params
+from sage_jax.policy_api import PolicyOutput, PolicySpec
+from sage_jax.training import builder
+from sage_jax.training.checkpoint import Checkpointer, abstract_like, find_checkpoint_dir
+
+
+class Policy:
+    def __init__(self, model: SAGE, params, transform: DataTransform, spec: PolicySpec, sampling: SamplingConfig,
+                 schedule: diffusion.Schedule, config: Mapping, *, seed: int = 0, checkpoint_step: int | None = None):
+        self.model, self.params, self.transform, self.spec = model, params, transform, spec
+        self.sampling, self.schedule, self.config = sampling, schedule, dict(config)
+        self.checkpoint_step = checkpoint_step
+        self._rng = jax.random.PRNGKey(seed)
+        self._calls = 0
+        self._compile()
+        self.reset()
+
+    # ------------------------------------------------------------------ loading
+    @classmethod
+    def load(cls, checkpoint, *, step: int | None = None, guidance_scale: float | None = None,
+             inference_steps: int | None = None, seed: int = 0) -> "Policy":
+        ckpt = Checkpointer(find_checkpoint_dir(checkpoint), read_only=True)
+        step = ckpt.latest_step() if step is None else step
+        assets = ckpt.restore_assets(step)
+        model_spec = builder.model_spec_from_json(assets["model_spec"])
+        model = SAGE(model_spec)
+        config = assets["config"]
+        crop = int(config["data"]["crop"])
+        spec = PolicySpec.from_json(assets["policy_spec"])
+        shapes = {c: ((crop, crop, 3) if crop else tuple(spec.cameras[c])) for c in model_spec.cameras}
+        abstract = jax.eval_shape(lambda r: init_params(model, r, shapes), jax.random.PRNGKey(0))
+        params = ckpt.restore_params(step, abstract)
+        ckpt.close()
+        d = config["diffusion"]
+        sampling = SamplingConfig(
+            crop=crop,
+            guidance_scale=float(d["guidance_scale"] if guidance_scale is None else guidance_scale),
+            inference_steps=int(d["inference_steps"] if inference_steps is None else inference_steps),
+            sampler=str(d["sampler"]), clip=bool(d["clip_sample"]),
+            initial_stage=int(config["data"].get("initial_stage", 0)))
+        schedule = diffusion.make_schedule(int(d["train_timesteps"]), str(d["beta_schedule"]))
+        return cls(model, params, DataTransform.from_json(assets["transform"]), spec, sampling, schedule, config,
+                   seed=seed, checkpoint_step=step)
+
+    @property
+    def robot_limits(self) -> dict:
+        """Safety limits stored with the checkpoint (config.robot)."""
+        return dict(self.config.get("robot", {}))
+
+    # ------------------------------------------------------------------ compile
+    def _example_inputs(self):
+        s = self.model.spec
+        obs = {"images": {c: jax.ShapeDtypeStruct((1,) + tuple(self.spec.cameras[c]), jnp.uint8) for c in s.cameras},
+               "proprio": jax.ShapeDtypeStruct((1, s.proprio_dim), jnp.float32)}
+        carry = jax.eval_shape(lambda: initial_carry(self.model))
+        override = jax.ShapeDtypeStruct((1, s.num_stages), jnp.float32)
+        return carry, obs, override
+
+    def _compile(self):
+        model, schedule, cfg = self.model, self.schedule, self.sampling
+        carry, obs, override = self._example_inputs()
+        params = abstract_like(self.params)
+        rng = jax.eval_shape(lambda: jax.random.PRNGKey(0))
+        t0 = time.perf_counter()
+        self._stage_step = jax.jit(
+            lambda p, c, o, ov: stage_step(model, p, c, o, cfg, ov)[:2]).lower(params, carry, obs, override).compile()
+        self._policy_step = jax.jit(
+            lambda p, c, o, r, ov: policy_step(model, schedule, p, c, o, r, cfg, ov)).lower(
+                params, carry, obs, rng, override).compile()
+        self.compile_seconds = time.perf_counter() - t0
+
+    # ------------------------------------------------------------------ acting
+    def reset(self) -> None:
+        self._carry = initial_carry(self.model)
+
+    def _observation(self, observation: Mapping):
+        if "rgb" not in observation or "proprio" not in observation:
+            raise ValueError(f"observation must have keys 'rgb' and 'proprio'; got {sorted(observation)}")
+        images = {}
+        for cam, shape in self.spec.cameras.items():
+            if cam not in observation["rgb"]:
+                raise ValueError(f"observation['rgb'] lacks camera {cam!r}; the policy expects {dict(self.spec.cameras)}")
+            frame = np.asarray(observation["rgb"][cam])
+            if frame.shape != tuple(shape) or frame.dtype != np.uint8:
+                raise ValueError(f"observation['rgb'][{cam!r}] is {frame.dtype}{list(frame.shape)}, expected "
+                                 f"uint8{list(shape)} (the dataset resolution)")
+            images[cam] = frame[None]
+        proprio = np.asarray(observation["proprio"], np.float32)
+        if proprio.shape != (self.spec.proprio_dim,):
+            raise ValueError(f"observation['proprio'] has shape {proprio.shape}, expected ({self.spec.proprio_dim},)")
+        if not np.all(np.isfinite(proprio)):
+            raise ValueError("observation['proprio'] holds NaN or Inf")
+        return {"images": images, "proprio": self.transform.proprio_in(proprio)[None]}
+
+    def _override(self, inject_stage):
+        k = self.spec.num_stages
+        if inject_stage is None:
+            return np.zeros((1, k), np.float32)
+        if not 0 <= int(inject_stage) < k:
+            raise ValueError(f"inject_stage={inject_stage}: expected a stage id in [0, {k})")
+        return np.eye(k, dtype=np.float32)[[int(inject_stage)]]
+
+    def step(self, observation: Mapping, *, sample_chunk: bool, inject_stage: int | None = None) -> PolicyOutput:
+        obs = self._observation(observation)
+        override = self._override(inject_stage)
+        if not sample_chunk:
+            self._carry, probs = self._stage_step(self.params, self._carry, obs, override)
+            return PolicyOutput(np.asarray(probs[0]), None)
+        self._calls += 1
+        rng = jax.random.fold_in(self._rng, self._calls)
+        self._carry, probs, chunk = self._policy_step(self.params, self._carry, obs, rng, override)
+        s = self.spec
+        start = s.n_obs_steps - 1
+        actions = self.transform.action_out(np.asarray(chunk[0, start:start + s.n_action_steps]))
+        return PolicyOutput(np.asarray(probs[0]), actions)

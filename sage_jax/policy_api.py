@@ -1,0 +1,75 @@
+"""The contract between a trained policy and whatever drives it (evaluation, robot runtime).
+
+`sage_jax.policy.Policy` implements it from a checkpoint; tests may implement it with
+scripted fakes. Observations and actions are in the *stored* layout of DESIGN §3
+(never normalised, never 6-D rotations): the policy converts internally.
+
+Observation (one control tick)::
+
+    {"rgb": {"camera0": uint8 [H, W, 3]},   # at the dataset resolution (spec.cameras)
+     "proprio": float32 [P]}                # TCP xyz (3), axis-angle (3), gripper width (1)
+
+Action: float32 [A]: absolute target TCP xyz (3), axis-angle (3), gripper width (1), base frame.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Mapping, Protocol, Sequence
+
+import numpy as np
+
+
+@dataclasses.dataclass(frozen=True)
+class PolicySpec:
+    """What a policy expects and produces; stored in every checkpoint's assets."""
+
+    task: str
+    fps: float  # control rate the policy was trained at (Hz)
+    cameras: Mapping[str, Sequence[int]]  # camera name -> (H, W, 3) at the dataset resolution
+    proprio_dim: int
+    action_dim: int
+    stage_names: Sequence[str]
+    n_obs_steps: int
+    n_action_steps: int
+    horizon: int
+
+    @property
+    def num_stages(self) -> int:
+        return len(self.stage_names)
+
+    def to_json(self) -> dict:
+        d = dataclasses.asdict(self)
+        d["cameras"] = {k: list(v) for k, v in self.cameras.items()}
+        d["stage_names"] = list(self.stage_names)
+        return d
+
+    @staticmethod
+    def from_json(d: Mapping) -> "PolicySpec":
+        return PolicySpec(**{**d, "cameras": {k: tuple(v) for k, v in d["cameras"].items()},
+                             "stage_names": tuple(d["stage_names"])})
+
+    def describe(self) -> str:
+        cams = ", ".join(f"{k} {tuple(v)}" for k, v in self.cameras.items())
+        return (f"task={self.task} fps={self.fps:g} cameras=[{cams}] proprio_dim={self.proprio_dim} "
+                f"action_dim={self.action_dim} stages={list(self.stage_names)}")
+
+
+@dataclasses.dataclass(frozen=True)
+class PolicyOutput:
+    stage_probs: np.ndarray  # float32 [K]: the stage estimate after this observation
+    action_chunk: np.ndarray | None  # float32 [n_action_steps, A], first row = action at this observation's time
+
+
+class PolicyLike(Protocol):
+    spec: PolicySpec
+
+    def reset(self) -> None:
+        """Forget the observation history and the stage estimate (start of an episode)."""
+
+    def step(self, observation: Mapping, *, sample_chunk: bool, inject_stage: int | None = None) -> PolicyOutput:
+        """Advance the stage estimate with this observation; sample an action chunk if asked.
+
+        ``inject_stage`` replaces the policy's stage input by a fixed stage id (the paper's
+        causality test): the one-hot of that stage is used as the previous-stage estimate.
+        """

@@ -1,0 +1,407 @@
+"""Wire the runtime together: ``run(RunConfig) -> RunResult`` (what ``python -m sage_jax.run_robot`` calls).
+
+Order: load the policy (compiled at load) -> connect the robot -> start the camera -> warm up the
+policy on real observations (the arm has not moved) -> start the servo thread holding the current
+pose -> run the policy loop (in its own thread; the main thread only waits, so SIGINT/SIGTERM are
+handled at once) -> on finish or fault the servo thread sends servoStop -> stopScript and
+disconnect -> finalise the recording -> exit code (0 clean, else ``safety.FAULT_EXIT_CODES``).
+
+Objects (policy, backend, camera, env) can be passed in, which is how tests drive it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import signal
+import sys
+import threading
+import time
+import traceback
+from typing import Any, Optional, Sequence
+
+import numpy as np
+
+from sage_jax.runtime import safety
+from sage_jax.runtime.camera import OpenCVCamera, SimCamera
+from sage_jax.runtime.policy_loop import EpisodeResult, PolicyLoop, PolicyLoopConfig
+from sage_jax.runtime.safety import RuntimeFault, SafetyLimits
+from sage_jax.runtime.servo_loop import ServoLoop
+from sage_jax.runtime.supervisor import Supervisor
+
+
+@dataclasses.dataclass
+class RunConfig:
+    checkpoint: Optional[str] = None
+    robot: str = "sim"  # ur5 | sim
+    robot_ip: str = "127.0.0.1"
+    camera: str = "sim"  # device index/path, or "sim"
+    frequency: float = 0.0  # 0 = the policy's spec.fps
+    max_duration: float = 60.0  # s per episode
+    dry_run: bool = False
+    inject_states: Sequence[int] = ()  # one episode per entry (-1 = no injection); empty = one plain episode
+    record: Optional[str] = None
+    servo_frequency: float = 0.0  # 0 = the controller's (ur5) / 125 Hz (sim)
+    lookahead: float = 0.1
+    gain: float = 300.0
+    pacing: str = "rtde"
+    workspace_low: Optional[Sequence[float]] = None
+    workspace_high: Optional[Sequence[float]] = None
+    max_pos_speed: Optional[float] = None
+    max_rot_speed: Optional[float] = None
+    workspace_tolerance: Optional[float] = None
+    inference_budget: float = 0.0  # s; 0 = one control period
+    max_frame_age: float = 0.0  # s; 0 = three control periods
+    steps_per_chunk: int = 0  # 0 = spec.n_action_steps
+    temporal_ensemble: float = 0.0
+    warmup_steps: int = 3
+    gripper_do: int = 0
+    gripper_tool_do: bool = False
+    gripper_open_width: float = 0.08
+    gripper_closed_width: float = 0.0
+    sim_task: Optional[str] = None  # default: the policy's task
+    sim_seed: int = 0
+    emulate: bool = False  # ur5 only: start an emulated controller at robot_ip backed by a sim env
+    camera_latency: float = 0.0
+    switch_interval: float = 0.0005  # sys.setswitchinterval while running (GIL hand-over latency)
+
+
+@dataclasses.dataclass
+class RunResult:
+    exit_code: int
+    message: str
+    fault_kind: Optional[str] = None
+    episodes: list = dataclasses.field(default_factory=list)  # EpisodeResult as dicts
+    recorded: list = dataclasses.field(default_factory=list)  # dataset episode ids
+    fault_time: Optional[float] = None
+    stop_sent_at: Optional[float] = None
+    stop_returned_at: Optional[float] = None
+    stop_ack: Optional[bool] = None
+    shutdown: list = dataclasses.field(default_factory=list)
+    servo_periods_ms: Optional[np.ndarray] = None
+    warmup_ms: list = dataclasses.field(default_factory=list)
+
+    @property
+    def time_to_stop(self) -> Optional[float]:
+        if self.fault_time is None or self.stop_sent_at is None:
+            return None
+        return self.stop_sent_at - self.fault_time
+
+    def summary(self) -> dict:
+        d = {k: v for k, v in dataclasses.asdict(self).items() if k not in ("servo_periods_ms",)}
+        for ep in d["episodes"]:
+            for key in ("latencies_ms", "chunk_latencies_ms", "stages"):
+                ep.pop(key, None)
+        return d
+
+
+class _Signals:
+    """SIGINT/SIGTERM -> a fault on the supervisor (main thread only); restores the old handlers."""
+
+    def __init__(self, supervisor: Supervisor):
+        self.sup = supervisor
+        self._old = {}
+
+    def __enter__(self):
+        if threading.current_thread() is threading.main_thread():
+            for sig, kind in ((signal.SIGINT, "sigint"), (signal.SIGTERM, "sigterm")):
+                self._old[sig] = signal.signal(sig, lambda s, f, kind=kind: self.sup.raise_fault(
+                    RuntimeFault(kind, f"received {signal.Signals(s).name}: stopping the arm")))
+        return self
+
+    def __exit__(self, *exc):
+        for sig, old in self._old.items():
+            signal.signal(sig, old)
+
+
+def _load_policy(cfg: RunConfig):
+    if not cfg.checkpoint:
+        raise ValueError("--checkpoint: required (a checkpoint directory written by sage_jax.train)")
+    try:
+        from sage_jax.policy import Policy
+    except ImportError as e:
+        raise ValueError(f"--checkpoint: cannot load policies, sage_jax.policy is missing ({e})") from e
+    return Policy.load(cfg.checkpoint)
+
+
+def _limits(cfg: RunConfig, env=None, initial_pose=None) -> SafetyLimits:
+    base = safety.load_checkpoint_limits(cfg.checkpoint) if cfg.checkpoint else None
+    overrides = dict(max_pos_speed=cfg.max_pos_speed, max_rot_speed=cfg.max_rot_speed,
+                     workspace_tolerance=cfg.workspace_tolerance)
+    if base is None and cfg.workspace_low is None and cfg.robot == "sim":
+        ws = getattr(env, "workspace", None) if env is not None else None
+        if ws is not None:
+            return safety.merge_limits(None, workspace_low=ws[0], workspace_high=ws[1], **overrides)
+    return safety.merge_limits(base, workspace_low=cfg.workspace_low, workspace_high=cfg.workspace_high, **overrides)
+
+
+def _shutdown_with_timeout(backend, timeout: float = 10.0) -> list:
+    out: list = []
+    th = threading.Thread(target=lambda: out.extend(backend.shutdown()), name="shutdown", daemon=True)
+    th.start()
+    th.join(timeout)
+    if th.is_alive():
+        out.append(f"shutdown did not finish within {timeout:.0f} s")
+    return out
+
+
+def run(cfg: RunConfig, *, policy=None, backend=None, camera=None, env=None, emulator=None,
+        log=print) -> RunResult:
+    """Run the robot; never raises for runtime faults (they become the exit code and message)."""
+    t_setup = time.monotonic()
+    started: list = []  # cleanup stack
+    sup: Optional[Supervisor] = None
+    servo: Optional[ServoLoop] = None
+    recorder = None
+    result = RunResult(1, "not started")
+    old_switch = sys.getswitchinterval()
+    try:
+        if cfg.robot not in ("ur5", "sim"):
+            raise ValueError(f"--robot: {cfg.robot!r}, expected 'ur5' or 'sim'")
+        if policy is None:
+            policy = _load_policy(cfg)
+        spec = policy.spec
+        camera_name = next(iter(spec.cameras))
+        hw = tuple(spec.cameras[camera_name])[:2]
+        frequency = cfg.frequency or float(spec.fps)
+        if not 0 < frequency <= 100:
+            raise ValueError(f"--frequency: {frequency} Hz out of range (0, 100]")
+        if abs(frequency - spec.fps) > 1e-6:
+            log(f"warning: --frequency {frequency:g} Hz differs from the policy's training rate {spec.fps:g} Hz")
+        steps_per_chunk = cfg.steps_per_chunk or int(spec.n_action_steps)
+        if not 1 <= steps_per_chunk <= spec.n_action_steps:
+            raise ValueError(f"--steps_per_chunk: {steps_per_chunk} out of range [1, n_action_steps="
+                             f"{spec.n_action_steps}]")
+        if cfg.max_duration <= 0:
+            raise ValueError(f"--max_duration: {cfg.max_duration} s, expected > 0")
+        budget = cfg.inference_budget or 1.0 / frequency
+        max_age = cfg.max_frame_age or 3.0 / frequency
+        for s in cfg.inject_states:
+            if not -1 <= int(s) < spec.num_stages:
+                raise ValueError(f"--inject_states: stage {s} out of range [-1, {spec.num_stages}) for stages "
+                                 f"{list(spec.stage_names)}")
+
+        # ---- robot, sim scene, camera
+        if cfg.robot == "sim" or (cfg.robot == "ur5" and cfg.emulate) or cfg.camera == "sim":
+            if env is None and (backend is None or cfg.camera == "sim"):
+                env = _make_env(cfg, spec, hw)
+        if backend is None:
+            backend = _make_backend(cfg, env, emulator_box := [])
+            if emulator_box:
+                emulator = emulator_box[0]
+                started.append(("emulator", emulator.stop))
+        log(f"robot: {backend.name} at {cfg.robot_ip if backend.name == 'ur5' else 'in-process'}; "
+            f"policy: {spec.describe()}")
+        backend.connect()
+        started.append(("backend", None))
+        state0 = backend.state()
+        limits = _limits(cfg, env, state0.tcp_pose)
+        log(f"safety: box low={list(limits.workspace_low)} high={list(limits.workspace_high)} "
+            f"max_pos_speed={limits.max_pos_speed} m/s max_rot_speed={limits.max_rot_speed} rad/s")
+        if camera is None:
+            camera = _make_camera(cfg, hw, camera_name, backend, env, emulator, frequency)
+        camera.start()
+        started.append(("camera", camera.stop))
+
+        sup = Supervisor(max_frame_age=max_age, inference_budget=budget)
+        loop_cfg = PolicyLoopConfig(frequency=frequency, steps_per_chunk=steps_per_chunk, inference_budget=budget,
+                                    max_frame_age=max_age, max_duration=cfg.max_duration,
+                                    temporal_ensemble=cfg.temporal_ensemble, camera_name=camera_name)
+        if cfg.record:
+            from sage_jax.runtime.recorder import EpisodeRecorder
+            recorder = EpisodeRecorder(cfg.record, task=spec.task, fps=frequency, stage_names=spec.stage_names,
+                                       cameras=spec.cameras, camera_name=camera_name,
+                                       metadata={"source": "run_robot", "robot": backend.name}, log=log)
+            result.recorded.extend(recorder.recovered)
+        servo = ServoLoop(backend, limits, sup)
+        loop = PolicyLoop(policy, backend, camera, servo, sup, loop_cfg, recorder=recorder, log=log)
+
+        # ---- warm up before anything moves
+        lat = loop.warm_up(cfg.warmup_steps)
+        result.warmup_ms = [round(1e3 * x, 2) for x in lat]
+        log(f"warm-up: policy step {', '.join(f'{1e3 * x:.1f}' for x in lat)} ms (budget {1e3 * budget:.0f} ms); "
+            f"setup {time.monotonic() - t_setup:.1f} s")
+        if lat[-1] > budget:
+            raise RuntimeFault("inference_over_budget",
+                               f"warm-up policy step took {1e3 * lat[-1]:.0f} ms, over the budget of "
+                               f"{1e3 * budget:.0f} ms (--inference_budget); the arm was not moved")
+        if cfg.dry_run:
+            log("dry run: computing and logging, the arm will not move")
+
+        sys.setswitchinterval(cfg.switch_interval)
+        sup.camera = camera
+        episodes = [int(s) for s in cfg.inject_states] or [-1]
+        with _Signals(sup):
+            state = backend.state()
+            servo.start(np.concatenate([state.tcp_pose, [state.gripper_width]]))
+            for i, inject in enumerate(episodes):
+                if sup.stopping:
+                    break
+                if i > 0:
+                    _next_episode(backend, camera, servo, sup, state0, limits, log)
+                ep = _run_episode_thread(loop, sup, None if inject < 0 else inject, recorder,
+                                         {"inject_stage": inject, "episode_in_run": i, "robot": backend.name,
+                                          "dry_run": cfg.dry_run}, result, log)
+                result.episodes.append(dataclasses.asdict(ep))
+            sup.finish("all episodes done")
+            servo.join(timeout=5.0)
+    except RuntimeFault as f:
+        if sup is not None:
+            sup.raise_fault(f)
+        else:
+            result.exit_code, result.message, result.fault_kind = f.exit_code, str(f), f.kind
+    except ValueError as e:
+        result.exit_code, result.message, result.fault_kind = 2, f"configuration error: {e}", "config"
+        if sup is not None:
+            sup.raise_fault(RuntimeFault("config", str(e)))
+    except BaseException as e:  # noqa: BLE001 -- every exit path stops the arm
+        msg = f"{type(e).__name__}: {e}"
+        log(traceback.format_exc())
+        if sup is not None:
+            sup.raise_fault(RuntimeFault("exception", msg))
+        else:
+            result.exit_code, result.message, result.fault_kind = 12, f"[exception] {msg}", "exception"
+    finally:
+        try:
+            if sup is not None:
+                sup.finish("shutdown")
+            if servo is not None:
+                if not servo.join(timeout=5.0):
+                    log("servo thread did not stop within 5 s")
+                result.stop_sent_at, result.stop_returned_at = servo.stop_sent_at, servo.stop_returned_at
+                result.stop_ack = servo.stop_ack
+                result.servo_periods_ms = 1e3 * servo.periods()
+            if sup is not None:
+                result.fault_time = sup.fault_time
+                if sup.fault is not None:
+                    result.exit_code, result.message, result.fault_kind = (sup.fault.exit_code, str(sup.fault),
+                                                                          sup.fault.kind)
+                elif result.fault_kind is None:
+                    result.exit_code, result.message = 0, "finished: " + "; ".join(
+                        e["end_reason"] for e in result.episodes)
+            if backend is not None and any(n == "backend" for n, _ in started):
+                result.shutdown = _shutdown_with_timeout(backend)
+            for name, stop in reversed(started):
+                if stop is not None:
+                    try:
+                        stop()
+                    except Exception as e:
+                        log(f"{name}: stop failed: {e}")
+        finally:
+            sys.setswitchinterval(old_switch)
+    log(("OK " if result.exit_code == 0 else f"EXIT {result.exit_code} ") + result.message)
+    if result.time_to_stop is not None and result.exit_code != 0:
+        log(f"servoStop sent {1e3 * result.time_to_stop:.1f} ms after the fault (acknowledged={result.stop_ack}); "
+            f"shutdown: {', '.join(result.shutdown)}")
+    return result
+
+
+def _run_episode_thread(loop: PolicyLoop, sup: Supervisor, inject, recorder, info, result: RunResult,
+                        log) -> EpisodeResult:
+    """The policy loop in its own thread; the main thread waits (and so handles signals at once)."""
+    box: dict[str, Any] = {}
+
+    def body():
+        try:
+            box["ep"] = loop.run_episode(inject)
+        except RuntimeFault as f:
+            sup.raise_fault(f)
+        except BaseException as e:  # noqa: BLE001
+            box["trace"] = traceback.format_exc()
+            sup.raise_fault(RuntimeFault("exception", f"policy loop: {type(e).__name__}: {e}"))
+
+    if recorder is not None:
+        recorder.begin(info)
+    th = threading.Thread(target=body, name="policy-loop", daemon=True)
+    th.start()
+    while th.is_alive():
+        th.join(timeout=0.01)
+        if sup.stopping and th.is_alive():
+            th.join(timeout=2.0)  # let the step in flight return; the servo thread has already stopped the arm
+            break
+    if "trace" in box:
+        log(box["trace"])
+    ep = box.get("ep") or EpisodeResult(end_reason=f"stopped: {sup.fault}" if sup.fault else "stopped")
+    if recorder is not None:
+        eid = recorder.end({**info, "end_reason": ep.end_reason, "task_status": ep.task_status,
+                            "fault": str(sup.fault) if sup.fault else None})
+        if eid is not None:
+            result.recorded.append(eid)
+            log(f"recorded {eid} ({ep.ticks} ticks) in {recorder.root}")
+    return ep
+
+
+def _next_episode(backend, camera, servo: ServoLoop, sup: Supervisor, state0, limits: SafetyLimits,
+                  log) -> None:
+    """Between injected-stage episodes: reset the sim scene, or drive a real arm back to its start pose."""
+    reset = getattr(backend, "reset_episode", None)
+    if reset is not None:
+        call = getattr(camera, "call", None)  # a sim camera renders in its own thread: reset there
+        pose = call(reset) if call is not None else reset()
+        servo.rehome(pose)
+        return
+    start = np.concatenate([state0.tcp_pose, [state0.gripper_width]])
+    now = time.monotonic()
+    servo.schedule([now + 0.2], [start])
+    deadline = now + 30.0
+    while not sup.stopping and time.monotonic() < deadline:
+        if np.linalg.norm(backend.state().tcp_pose[:3] - start[:3]) < 0.005:
+            return
+        time.sleep(0.05)
+    log("warning: the arm did not reach its start pose within 30 s")
+
+
+def _make_env(cfg: RunConfig, spec, hw):
+    from sage_jax.sim import make_env
+
+    env = make_env(cfg.sim_task or spec.task, seed=cfg.sim_seed, image_size=int(hw[0]))
+    env.reset(seed=cfg.sim_seed)
+    return env
+
+
+def _make_backend(cfg: RunConfig, env, emulator_box: list):
+    if cfg.robot == "sim":
+        from sage_jax.runtime.backends.sim import SimBackend
+
+        return SimBackend(env, servo_frequency=cfg.servo_frequency or 125.0, dry_run=cfg.dry_run)
+    from sage_jax.runtime.backends.ur5 import UR5Backend
+    from sage_jax.runtime.gripper import DigitalOutputGripper
+
+    if cfg.emulate:
+        from sage_jax.runtime import emulator as emu
+
+        arm = emu.SimTaskArm(env)
+        version = (5, 11, 0) if (cfg.servo_frequency or 125.0) > 125 else (3, 15, 8)
+        em = emu.EmulatedController(cfg.robot_ip, arm=arm, version=version)
+        em.start()
+        emulator_box.append(em)
+
+    def gripper(io, r):
+        return DigitalOutputGripper(io, r, pin=cfg.gripper_do, tool=cfg.gripper_tool_do,
+                                    open_width=cfg.gripper_open_width, closed_width=cfg.gripper_closed_width)
+
+    return UR5Backend(cfg.robot_ip, servo_frequency=cfg.servo_frequency, lookahead=cfg.lookahead, gain=cfg.gain,
+                      dry_run=cfg.dry_run, gripper_factory=gripper, pacing=cfg.pacing,
+                      task_status=(lambda: _env_status(env)) if env is not None else None)
+
+
+def _env_status(env):
+    from sage_jax.runtime.backends.base import TaskStatus
+
+    stage, completed, failed, done = env.status()
+    return TaskStatus(int(stage), int(completed), bool(failed), bool(done))
+
+
+def _make_camera(cfg: RunConfig, hw, camera_name, backend, env, emulator, frequency):
+    if cfg.camera == "sim":
+        release = getattr(env, "close", None) if env is not None else None
+        arm = getattr(emulator, "arm", None) if emulator is not None else None
+        if arm is not None and hasattr(arm, "observe"):
+            return SimCamera(arm.observe, hw, camera_name=camera_name, fps=2 * frequency, release=release)
+        if hasattr(backend, "observe"):
+            return SimCamera(backend.observe, hw, camera_name=camera_name, fps=2 * frequency, release=release)
+        if env is not None and cfg.dry_run:
+            return SimCamera(env.observe, hw, camera_name=camera_name, fps=2 * frequency, release=release)
+        raise ValueError("--camera sim: renders the simulated scene of --robot sim or of the emulated controller "
+                         "(--emulate); there is none here. Use a device index like --camera 0")
+    return OpenCVCamera(cfg.camera, hw, fps=30.0, latency=cfg.camera_latency)

@@ -1,0 +1,75 @@
+"""Shared stop state between the policy loop, the servo loop and the signal handlers.
+
+The first fault (or finish) wins.  The servo thread looks at it every cycle and sends
+``servoStop`` itself, so the arm stops within one servo period of any fault raised anywhere.
+The servo thread also runs the watchdogs that must not depend on a busy thread: the camera
+frame age and the time the current inference step has been running.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from typing import Optional
+
+from sage_jax.runtime.safety import RuntimeFault
+
+
+class Supervisor:
+    def __init__(self, *, max_frame_age: float = float("inf"), inference_budget: float = float("inf")):
+        self.max_frame_age = float(max_frame_age)
+        self.inference_budget = float(inference_budget)
+        self._lock = threading.Lock()
+        self.fault: Optional[RuntimeFault] = None
+        self.fault_time: Optional[float] = None
+        self.finish_reason: Optional[str] = None
+        self.finished = threading.Event()  # set on fault or finish
+        self._inference_start: Optional[float] = None
+        self.camera = None
+
+    # -- stop requests
+    def raise_fault(self, fault: RuntimeFault, when: Optional[float] = None) -> bool:
+        with self._lock:
+            if self.finished.is_set():
+                return False
+            self.fault = fault
+            self.fault_time = time.monotonic() if when is None else when
+            self.finished.set()
+            return True
+
+    def finish(self, reason: str) -> bool:
+        with self._lock:
+            if self.finished.is_set():
+                return False
+            self.finish_reason = reason
+            self.fault_time = time.monotonic()
+            self.finished.set()
+            return True
+
+    @property
+    def stopping(self) -> bool:
+        return self.finished.is_set()
+
+    # -- inference watchdog
+    def inference_started(self) -> None:
+        self._inference_start = time.monotonic()
+
+    def inference_ended(self) -> float:
+        t0, self._inference_start = self._inference_start, None
+        return time.monotonic() - t0 if t0 is not None else 0.0
+
+    def watch(self, now: float) -> None:
+        """Called by the servo thread every cycle; raises the fault it finds."""
+        t0 = self._inference_start
+        if t0 is not None and now - t0 > self.inference_budget:
+            raise RuntimeFault("inference_over_budget",
+                               f"policy step running for {1e3 * (now - t0):.0f} ms, over the budget of "
+                               f"{1e3 * self.inference_budget:.0f} ms (--inference_budget)")
+        cam = self.camera
+        if cam is not None:
+            if cam.error is not None:
+                raise RuntimeFault("camera_stale", f"{cam.name}: capture failed: {cam.error}")
+            age = cam.age(now)
+            if age > self.max_frame_age:
+                raise RuntimeFault("camera_stale", f"{cam.name}: newest frame is {1e3 * age:.0f} ms old, over "
+                                                   f"--max_frame_age {1e3 * self.max_frame_age:.0f} ms")

@@ -1,0 +1,41 @@
+"""Simulated multi-stage tasks with state ambiguity (DESIGN §6); the only package that imports MuJoCo.
+
+    from sage_jax.sim import make_env, make_expert, list_tasks, parse_task
+    env = make_env("push_buttons", variant=None, seed=0, image_size=96)
+    expert = make_expert(env, seed=0)
+    obs = env.reset(seed=0)
+    res = env.step(expert.act(obs))
+
+Importing this package is cheap: MuJoCo loads on the first `make_env`.
+"""
+
+from __future__ import annotations
+
+import os
+
+# Offscreen rendering (Mesa EGL); must be set before MuJoCo is first imported.
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+from sage_jax.sim.registry import VARIANTS, list_tasks, parse_task
+
+
+def make_env(task: str, variant: str | None = None, seed: int = 0, image_size: int = 96):
+    """A `sage_jax.sim.env.SimEnv`; ``task`` may also be ``"task:variant"``."""
+    from sage_jax.sim.env import SimEnv
+    from sage_jax.sim.registry import make_task
+
+    if ":" in task:
+        if variant is not None:
+            raise ValueError(f"make_env: variant given twice ({task!r} and variant={variant!r})")
+        task, variant = parse_task(task)
+    return SimEnv(make_task(task, variant), seed=seed, image_size=image_size)
+
+
+def make_expert(env, seed: int = 0, boundary: str = "post_placement"):
+    """The task's scripted expert (`sage_jax.sim.experts`)."""
+    from sage_jax.sim.experts import make_expert as _make
+
+    return _make(env, seed=seed, boundary=boundary)
+
+
+__all__ = ["VARIANTS", "list_tasks", "make_env", "make_expert", "parse_task"]

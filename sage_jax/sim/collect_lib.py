@@ -1,0 +1,129 @@
+"""Collect scripted demonstrations into a dataset directory (`sage_jax.data.dataset`).
+
+    from sage_jax.sim.collect_lib import collect
+    collect("push_buttons", episodes=150, out="runs/push_buttons/data", workers=2)
+
+Episodes run in worker processes (each builds its own scene and renderer); only this
+process writes the dataset, in episode order. Episode i's seed depends only on (seed, i),
+so a rerun continues an interrupted collection to N episodes and gives the same data.
+An episode whose expert fails is retried with the next attempt's seed.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import sys
+import time
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from sage_jax.data.dataset import Dataset, Labels
+from sage_jax.sim.registry import parse_task
+
+MAX_ATTEMPTS = 5
+_WORKER: dict = {}
+
+
+def episode_seed(seed: int, index: int, attempt: int = 0) -> int:
+    return int(np.random.SeedSequence([int(seed), int(index), int(attempt)]).generate_state(1)[0] & 0x7FFFFFFF)
+
+
+def _init_worker(task: str, variant: str | None, image_size: int, boundary: str) -> None:
+    from sage_jax.sim import make_env
+
+    _WORKER["env"] = make_env(task, variant, image_size=image_size)
+    _WORKER["boundary"] = boundary
+
+
+def _run_episode(args: tuple[int, int]) -> dict:
+    from sage_jax.sim import make_expert
+    from sage_jax.sim.rollout import expert_episode
+
+    seed, index = args
+    env = _WORKER["env"]
+    for attempt in range(MAX_ATTEMPTS):
+        s = episode_seed(seed, index, attempt)
+        ep = expert_episode(env, make_expert(env, seed=s, boundary=_WORKER["boundary"]), s)
+        if ep["info"]["success"]:
+            break
+    ep["info"].update(index=int(index), attempt=attempt)
+    return ep
+
+
+def _format_eta(seconds: float) -> str:
+    seconds = int(max(seconds, 0))
+    return f"{seconds // 3600}h{seconds // 60 % 60:02d}m" if seconds >= 3600 else f"{seconds // 60}m{seconds % 60:02d}s"
+
+
+def _open_or_create(out: Path, task: str, variant, image_size: int, boundary: str, seed: int, env_spec) -> Dataset:
+    wanted = {"variant": variant, "boundary": boundary, "seed": int(seed), "image_size": int(image_size)}
+    if (out / "manifest.json").exists():
+        ds = Dataset.open(out)
+        if ds.task != task:
+            raise ValueError(f"{out}: holds a dataset of task {ds.task!r}, not {task!r} (flag --task); "
+                             f"choose another --out")
+        meta = ds.manifest.get("metadata", {})
+        for key, value in wanted.items():
+            if meta.get(key, value) != value:
+                raise ValueError(f"{out}: dataset was collected with {key}={meta.get(key)!r}, not {value!r} "
+                                 f"(flag --{key if key != 'variant' else 'task'}); choose another --out to change it")
+        return ds
+    return Dataset.create(out, task=task, fps=env_spec.fps, stage_names=env_spec.stage_names,
+                          cameras={k: v[:2] for k, v in env_spec.cameras.items()},
+                          proprio_dim=env_spec.proprio_dim, action_dim=env_spec.action_dim,
+                          metadata={**wanted, "source": "sim", "collector": "sage_jax.sim.collect_lib"})
+
+
+def collect(task: str, episodes: int, out, workers: int = 2, image_size: int = 96,
+            boundary: str = "post_placement", seed: int = 0,
+            log: Callable[[str], None] | None = None) -> dict:
+    """Collect (or continue collecting) ``episodes`` expert episodes of ``task[:variant]`` into ``out``.
+
+    Returns a summary: episodes written now, frames, seconds, frames/s, total episodes.
+    """
+    from sage_jax.sim import make_env, make_expert
+
+    log = log or (lambda s: print(s, file=sys.stderr, flush=True))
+    name, variant = parse_task(task)
+    out = Path(out)
+    probe = make_env(name, variant, image_size=image_size)
+    make_expert(probe, boundary=boundary)  # validates the boundary for this task before any work
+    ds = _open_or_create(out, name, variant, image_size, boundary, seed, probe.spec)
+    probe.close()
+    start = len(ds)
+    todo = [(seed, i) for i in range(start, int(episodes))]
+    if not todo:
+        log(f"collect {task}: {out} already holds {start} episodes (>= {episodes}); nothing to do")
+        return {"written": 0, "frames": 0, "seconds": 0.0, "frames_per_s": 0.0, "episodes": start}
+    log(f"collect {task}: episodes {start}..{episodes - 1} into {out} with {workers} worker(s)")
+    t0 = time.time()
+    frames = 0
+    failures = 0
+
+    def write(n: int, ep: dict) -> None:
+        nonlocal frames, failures
+        ds.append_episode(rgb=ep["rgb"], proprio=ep["proprio"], action=ep["action"],
+                          labels=Labels.from_stages(ep["stage"], "sim"), info=ep["info"])
+        frames += len(ep["action"])
+        failures += 0 if ep["info"]["success"] else 1
+        dt = time.time() - t0
+        rate = frames / max(dt, 1e-9)
+        eta = dt / n * (len(todo) - n)
+        log(f"collect {task}: {start + n}/{episodes} episodes, {frames} frames, {rate:.0f} frames/s, "
+            f"ETA {_format_eta(eta)}" + (f", {failures} expert failure(s)" if failures else ""))
+
+    if workers <= 1:
+        _init_worker(name, variant, image_size, boundary)
+        for n, args in enumerate(todo, 1):
+            write(n, _run_episode(args))
+        _WORKER.clear()
+    else:
+        ctx = mp.get_context("spawn")
+        with ctx.Pool(int(workers), initializer=_init_worker, initargs=(name, variant, image_size, boundary)) as pool:
+            for n, ep in enumerate(pool.imap(_run_episode, todo), 1):
+                write(n, ep)
+    seconds = time.time() - t0
+    return {"written": len(todo), "frames": frames, "seconds": seconds, "frames_per_s": frames / max(seconds, 1e-9),
+            "episodes": len(ds), "expert_failures": failures}

@@ -1,0 +1,133 @@
+"""A scripted expert that follows waypoints with human-like variation.
+
+Each task expert plans the next sub-task from the simulator's privileged state whenever
+its waypoint queue runs dry, so it is closed loop (a missed press is retried). Variation
+from the expert's seed: an episode speed factor and per-segment speed jitter, approach
+offsets and heights, random pauses, small yaw changes and action noise.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from sage_jax.sim import ur5_kinematics as kin
+
+# Tool pointing down, tool x along base y: the arm's home orientation.
+R_DOWN = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
+OPEN = 0.085
+CLOSED = 0.0
+
+
+def rot_z(yaw: float) -> np.ndarray:
+    c, s = np.cos(yaw), np.sin(yaw)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+@dataclasses.dataclass
+class Waypoint:
+    pos: np.ndarray  # TCP xyz target
+    width: float  # gripper width command (applied when the segment starts)
+    speed: float  # m/s
+    yaw: float | None = None  # tool yaw about base z (None: keep)
+    pause: int = 0  # control steps to hold after arriving
+    tag: str = ""  # e.g. "grasp" (the close command), logged in expert.events
+
+
+class WaypointExpert:
+    """Base class: subclasses implement ``plan()`` to append waypoints for the next sub-task."""
+
+    boundaries = ("post_placement",)
+
+    def __init__(self, env, seed: int = 0, boundary: str = "post_placement"):
+        if boundary not in self.boundaries:
+            raise ValueError(f"unknown stage boundary {boundary!r} for task {env.spec.task!r}; "
+                             f"valid: {', '.join(self.boundaries)}")
+        self.env = env
+        self.seed = int(seed)
+        self.boundary = boundary
+        self._episode_seed: int | None = None
+        self._last_step = -1
+        self.rng = np.random.default_rng(seed)
+
+    # ------------------------------------------------------------------ episode state
+    def reset(self) -> None:
+        env = self.env
+        self._episode_seed = env.seed
+        self.rng = np.random.default_rng([self.seed, env.seed or 0])
+        self.speed_factor = float(self.rng.uniform(0.75, 1.3))
+        self.noise = float(self.rng.uniform(0.0005, 0.0015))
+        self.queue: list[Waypoint] = []
+        T = env.tcp_matrix()
+        self.cmd = T[:3, 3].copy()
+        self.yaw = float(np.arctan2(T[1, 0], T[0, 0]) - np.arctan2(R_DOWN[1, 0], R_DOWN[0, 0]))
+        self.yaw = float((self.yaw + np.pi) % (2 * np.pi) - np.pi)
+        self.width = env.gripper_width()
+        self._pause_left: int | None = None
+        self.events: list[tuple[str, int]] = []
+
+    def _ensure_episode(self) -> None:
+        """Start over when the environment was reset since the last action."""
+        step = self.env.step_count
+        if self._last_step < 0 or self._episode_seed != self.env.seed or step < self._last_step:
+            self.reset()
+        self._last_step = step
+
+    # ------------------------------------------------------------------ helpers for plans
+    def jitter(self, scale: float, n: int = 2) -> np.ndarray:
+        return self.rng.uniform(-scale, scale, n)
+
+    def speed(self, base: float) -> float:
+        return base * self.speed_factor * float(self.rng.uniform(0.85, 1.15))
+
+    def maybe_pause(self, p: float = 0.3, most: int = 4) -> int:
+        return int(self.rng.integers(1, most + 1)) if self.rng.random() < p else 0
+
+    def go(self, pos, width: float | None = None, speed: float = 0.2, yaw: float | None = None,
+           pause: int = 0, tag: str = "") -> None:
+        last_width = self.queue[-1].width if self.queue else self.width
+        self.queue.append(Waypoint(np.asarray(pos, np.float64), last_width if width is None else width,
+                                   self.speed(speed), yaw, pause, tag))
+
+    def plan(self) -> None:
+        raise NotImplementedError
+
+    # ------------------------------------------------------------------ acting
+    def act(self, obs=None) -> np.ndarray:
+        """The next action float32[7]: absolute TCP xyz, axis-angle, gripper width."""
+        self._ensure_episode()
+        if not self.queue:
+            self.plan()
+        dt = 1.0 / self.env.fps
+        if self.queue:
+            wp = self.queue[0]
+            if self._pause_left is None:  # segment start
+                if wp.tag:
+                    self.events.append((wp.tag, self.env.step_count))
+                self.width = wp.width
+                self._pause_left = -1
+            d = wp.pos - self.cmd
+            dist = float(np.linalg.norm(d))
+            step = wp.speed * dt
+            self.cmd = wp.pos.copy() if dist <= step else self.cmd + d * (step / dist)
+            if wp.yaw is not None:
+                dy = (wp.yaw - self.yaw + np.pi) % (2 * np.pi) - np.pi
+                self.yaw += float(np.clip(dy, -0.6 * dt * self.speed_factor, 0.6 * dt * self.speed_factor))
+            arrived = dist <= step and (wp.yaw is None or abs((wp.yaw - self.yaw + np.pi) % (2 * np.pi) - np.pi) < 1e-3)
+            if arrived:
+                if self._pause_left == -1:
+                    self._pause_left = wp.pause
+                if self._pause_left <= 0:
+                    self.queue.pop(0)
+                    self._pause_left = None
+                else:
+                    self._pause_left -= 1
+        pos = self.cmd + self.rng.normal(0.0, self.noise, 3)
+        rv = kin.canonical_rotvec(rot_z(self.yaw) @ R_DOWN)
+        return np.concatenate([pos, rv, [self.width]]).astype(np.float32)
+
+    # ------------------------------------------------------------------ labels
+    def stage_labels(self, stages: np.ndarray) -> np.ndarray:
+        """Per-frame stage labels under this expert's boundary definition (default: the simulator's stage)."""
+        return np.asarray(stages, np.int32)

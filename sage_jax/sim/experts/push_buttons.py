@@ -1,0 +1,33 @@
+"""Expert for push_buttons: hover over the next button, press it, come back up to the same hover.
+
+The hover before a press and the hover after it are the ambiguous moments: the button
+has sprung back and the view is the same, only the stage differs.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from sage_jax.sim.experts.base import CLOSED, WaypointExpert
+from sage_jax.sim.tasks import push_buttons as pb
+
+
+class PushButtonsExpert(WaypointExpert):
+    def plan(self) -> None:
+        task = self.env.task
+        if task.done:
+            self.go(self.cmd, CLOSED, 0.1)
+            return
+        b = pb.ORDER[task.completed]
+        p = task.positions[b]
+        xy = p[:2] + self.jitter(0.006)
+        hover = float(self.rng.uniform(0.09, 0.12))
+        yaw = float(self.rng.uniform(-0.25, 0.25))
+        approach = np.r_[p[:2] + self.jitter(0.012), hover]
+        self.go(approach, CLOSED, 0.15, yaw=yaw, pause=self.maybe_pause())
+        self.go(np.r_[xy, hover], CLOSED, 0.1)
+        self.go(np.r_[xy, pb.CAP_TOP + 0.02], CLOSED, 0.09)
+        self.go(np.r_[xy, pb.CAP_TOP - pb.TRAVEL + 0.0015], CLOSED, 0.05, pause=int(self.rng.integers(0, 3)),
+                tag="press")
+        self.go(np.r_[xy, hover + float(self.rng.uniform(-0.005, 0.005))], CLOSED, 0.09,
+                pause=self.maybe_pause(0.5, 3))

@@ -1,0 +1,73 @@
+"""Expert for sort_blocks: grasp a block of the next colour, drop it into the bin, repeat.
+
+Stage boundaries (the paper's ablation): ``post_placement`` switches the label when the
+block drops into the bin (the simulator's own stage); ``pre_grasp`` switches it when the
+gripper starts closing on the next block, so the move back to the table still belongs to
+the previous stage.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from sage_jax.sim.experts.base import CLOSED, OPEN, WaypointExpert
+from sage_jax.sim.tasks import sort_blocks as sb
+
+
+class SortBlocksExpert(WaypointExpert):
+    boundaries = ("post_placement", "pre_grasp")
+
+    def plan(self) -> None:
+        task = self.env.task
+        if task.done:
+            self.go(self.cmd, self.width, 0.1)
+            return
+        if task.holding is not None:  # e.g. after a missed drop: go to the bin
+            self._to_bin()
+            return
+        candidates = task.table_blocks(task.expected_colour)
+        if not candidates:
+            self.go(self.cmd, OPEN, 0.1, pause=2)
+            return
+        # mostly the nearest block, sometimes another one (people are not optimal)
+        d = [np.linalg.norm(self.env.body_pos(b)[:2] - self.cmd[:2]) for b in candidates]
+        order = list(np.argsort(d))
+        pick = order[0] if self.rng.random() < 0.7 or len(order) == 1 else order[1]
+        b = candidates[int(pick)]
+        p = self.env.body_pos(b)
+        q = self.env.body_quat(b)
+        block_yaw = 2.0 * np.arctan2(q[3], q[0])
+        # grasp across two faces: the tool yaw closest to the current one among block_yaw + k*pi/2
+        k = np.round((self.yaw - block_yaw) / (np.pi / 2))
+        yaw = float(block_yaw + k * np.pi / 2 + self.rng.uniform(-0.06, 0.06))
+        hover = float(self.rng.uniform(0.10, 0.13))
+        xy = p[:2] + self.jitter(0.004)
+        self.go(np.r_[p[:2] + self.jitter(0.015), hover], OPEN, 0.16, yaw=yaw, pause=self.maybe_pause())
+        self.go(np.r_[xy, hover], OPEN, 0.08)
+        self.go(np.r_[xy, sb.HALF + float(self.rng.uniform(-0.003, 0.004))], OPEN, 0.09)
+        self.go(self.queue[-1].pos, CLOSED, 0.05, pause=int(self.rng.integers(3, 6)), tag="grasp")
+        self.go(np.r_[xy, hover + 0.02], CLOSED, 0.1)
+        self._to_bin()
+
+    def _to_bin(self) -> None:
+        task = self.env.task
+        drop = task.bin_xy + self.jitter(0.02)
+        h = float(self.rng.uniform(0.13, 0.16))
+        self.go(np.r_[drop, h], CLOSED, 0.16, yaw=float(self.rng.uniform(-0.3, 0.3)))
+        self.go(np.r_[drop, sb.BIN_HEIGHT + 0.05], CLOSED, 0.08, pause=self.maybe_pause(0.3, 2))
+        self.go(np.r_[drop, sb.BIN_HEIGHT + 0.05], OPEN, 0.05, pause=int(self.rng.integers(2, 4)), tag="release")
+        self.go(np.r_[drop, h], OPEN, 0.1, pause=self.maybe_pause(0.4, 3))
+
+    def stage_labels(self, stages: np.ndarray) -> np.ndarray:
+        stages = np.asarray(stages, np.int32)
+        if self.boundary == "post_placement":
+            return stages
+        # pre_grasp: stage k starts at the close command that led to the k-th grasp
+        closes = [s for tag, s in self.events if tag == "grasp"]
+        attaches = [s for kind, _, s in self.env.task.events if kind == "grasp"]
+        labels = np.zeros_like(stages)
+        K = self.env.spec.num_stages
+        for k, a in enumerate(attaches):
+            start = max([c for c in closes if c <= a], default=a)
+            labels[start:] = k % K
+        return labels

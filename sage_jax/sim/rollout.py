@@ -1,0 +1,39 @@
+"""Run one scripted-expert episode and return it in the dataset layout (DESIGN §3)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def expert_episode(env, expert, seed: int, max_steps: int | None = None) -> dict:
+    """Frames, proprio, actions and per-frame stage labels of one expert episode.
+
+    Frame t holds the observation at time t, the action the expert took from it, and the
+    stage the robot was working on at that observation (under the expert's boundary).
+    """
+    obs = env.reset(seed=seed)
+    max_steps = max_steps or env.task.max_steps
+    rgb, proprio, action, stage = [], [], [], []
+    res = None
+    for _ in range(max_steps):
+        a = expert.act(obs)
+        rgb.append(obs["rgb"]["camera0"])
+        proprio.append(obs["proprio"])
+        action.append(a)
+        stage.append(env.status()[0])
+        res = env.step(a)
+        obs = res.obs
+        if res.done:
+            break
+    _, completed, failed, done = env.status()
+    success = bool(done and not failed and completed >= env.task.num_stages)
+    return {
+        "rgb": {"camera0": np.stack(rgb)},
+        "proprio": np.stack(proprio).astype(np.float32),
+        "action": np.stack(action).astype(np.float32),
+        "stage": expert.stage_labels(np.asarray(stage, np.int32)),
+        "info": {"seed": int(seed), "success": success, "stages_completed": int(completed),
+                 "failed": bool(failed), "steps": len(action), "task": env.spec.task,
+                 "variant": env.task.variant, "boundary": expert.boundary,
+                 "failure_reason": env.task.failure_reason},
+    }

@@ -1,0 +1,1 @@
+"""One module per simulated task (DESIGN §6)."""

@@ -1,0 +1,151 @@
+"""sort_blocks: put red, blue, red, blue blocks into the bin (4 stages, 2 alternating hidden states).
+
+Blocks dropped through the bin's opening vanish from view, so the tray never shows how
+many went in, and with several blocks of each colour on the table the views at each red
+(or blue) grasp look alike. Grasping a block of the wrong colour is a wrong-order failure.
+
+``endless``: the table is restocked after every placement to keep >= 2 red and >= 2 blue
+blocks; the trial counts consecutive correct grasps until the first wrong one or 50.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from sage_jax.sim.tasks.base import Task, sample_positions
+
+COLOURS = {
+    "red": "0.85 0.14 0.12 1",
+    "blue": "0.14 0.3 0.9 1",
+    "yellow": "0.95 0.85 0.1 1",  # distracting variant only
+    "green": "0.2 0.75 0.25 1",  # distracting variant only
+}
+HALF = 0.02  # block half size
+GRIP_WIDTH = 2 * HALF
+HIDDEN_Z = -0.5  # where blocks in the bin go (under the table)
+BIN_HALF = 0.085  # outer half size
+OPENING_HALF = 0.065
+BIN_HEIGHT = 0.06
+BLOCK_X = (-0.64, -0.36)
+BLOCK_Y = (-0.26, 0.08)
+ENDLESS_GOAL = 50
+ENDLESS_MIN_EACH = 2
+
+
+class SortBlocks(Task):
+    name = "sort_blocks"
+    stage_names = ("red_1", "blue_1", "red_2", "blue_2")
+    variants = ("distracting", "endless")
+
+    def __init__(self, variant):
+        super().__init__(variant)
+        self.max_steps = 6000 if variant == "endless" else 500
+        n = 4 if variant == "endless" else 3
+        self.blocks = [f"{c}_{i}" for c in ("red", "blue") for i in range(n)]
+        if variant == "distracting":
+            self.blocks += ["yellow_0", "green_0"]
+        self.grip_widths = {b: GRIP_WIDTH for b in self.blocks}
+
+    @staticmethod
+    def colour(block: str) -> str:
+        return block.split("_")[0]
+
+    @property
+    def expected_colour(self) -> str:
+        return ("red", "blue")[self.completed % 2]
+
+    @property
+    def stage(self) -> int:
+        return int(self.completed % 4) if self.variant == "endless" else super().stage
+
+    @property
+    def done(self) -> bool:
+        if self.variant == "endless":
+            return self.failed or self.completed >= ENDLESS_GOAL
+        return super().done
+
+    def objects_xml(self) -> str:
+        out = [f"""
+<body name="bin" mocap="true" pos="0 0 -1">
+  <geom type="box" pos="{BIN_HALF - 0.005} 0 {BIN_HEIGHT / 2}" size="0.01 {BIN_HALF} {BIN_HEIGHT / 2}" rgba="0.55 0.55 0.5 1"/>
+  <geom type="box" pos="{-BIN_HALF + 0.005} 0 {BIN_HEIGHT / 2}" size="0.01 {BIN_HALF} {BIN_HEIGHT / 2}" rgba="0.55 0.55 0.5 1"/>
+  <geom type="box" pos="0 {BIN_HALF - 0.005} {BIN_HEIGHT / 2}" size="{BIN_HALF} 0.01 {BIN_HEIGHT / 2}" rgba="0.55 0.55 0.5 1"/>
+  <geom type="box" pos="0 {-BIN_HALF + 0.005} {BIN_HEIGHT / 2}" size="{BIN_HALF} 0.01 {BIN_HEIGHT / 2}" rgba="0.55 0.55 0.5 1"/>
+  <geom type="box" pos="0 0 {BIN_HEIGHT - 0.012}" size="{OPENING_HALF + 0.01} {OPENING_HALF + 0.01} 0.002" rgba="0.05 0.05 0.05 1"/>
+</body>"""]
+        for b in self.blocks:
+            out.append(f'<body name="{b}" mocap="true" pos="0 0 {HIDDEN_Z}">'
+                       f'<geom type="box" size="{HALF} {HALF} {HALF}" rgba="{COLOURS[self.colour(b)]}"/></body>')
+        return "\n".join(out)
+
+    # ------------------------------------------------------------------ episode
+    def reset(self, rng: np.random.Generator) -> None:
+        self.rng = rng
+        self.bin_xy = np.array([-0.48, 0.2]) + rng.uniform(-0.02, 0.02, 2)
+        self.env.set_body("bin", np.r_[self.bin_xy, 0.0])
+        self.on_table: set[str] = set()
+        self.correct_grasps = 0
+        self.holding: str | None = None
+        initial = [b for b in self.blocks if self.variant != "endless" or int(b.split("_")[1]) < 3]
+        xy = sample_positions(rng, len(initial), 0.075, BLOCK_X, BLOCK_Y)
+        for b, p in zip(initial, xy):
+            self._put_on_table(b, p, rng)
+        for b in self.blocks:
+            if b not in self.on_table:
+                self.env.set_body(b, [0.0, 0.0, HIDDEN_Z])
+
+    def _put_on_table(self, b: str, xy, rng) -> None:
+        self.env.set_body(b, [xy[0], xy[1], HALF], self.env.yaw_quat(rng.uniform(-np.pi / 4, np.pi / 4)))
+        self.on_table.add(b)
+
+    def table_blocks(self, colour: str | None = None) -> list[str]:
+        return sorted(b for b in self.on_table if colour is None or self.colour(b) == colour)
+
+    def graspable(self) -> dict[str, float]:
+        return {b: GRIP_WIDTH for b in self.on_table}
+
+    def in_bin(self, xy) -> bool:
+        return bool(np.all(np.abs(np.asarray(xy)[:2] - self.bin_xy) < OPENING_HALF))
+
+    # ------------------------------------------------------------------ events
+    def on_grasp(self, b: str) -> None:
+        self.on_table.discard(b)
+        self.holding = b
+        self.log("grasp", b)
+        if self.done:
+            return
+        if self.colour(b) == self.expected_colour:
+            self.correct_grasps += 1
+        else:
+            self.fail(f"grasped {b} while the next colour was {self.expected_colour}")
+
+    def on_release(self, b: str) -> None:
+        self.holding = None
+        p = self.env.body_pos(b)
+        if self.in_bin(p):
+            self.env.set_body(b, [0.0, 0.0, HIDDEN_Z])
+            self.log("place", b)
+            if not self.done and self.colour(b) == self.expected_colour:
+                self.complete_stage()
+                if self.variant == "endless":
+                    self._restock()
+        else:  # drops onto the table where it is
+            self.env.set_body(b, [p[0], p[1], HALF])
+            self.on_table.add(b)
+            self.log("drop", b)
+
+    def _restock(self) -> None:
+        tcp = self.env.tcp_matrix()[:3, 3]
+        for colour in ("red", "blue"):
+            spare = [b for b in self.blocks if self.colour(b) == colour and b not in self.on_table
+                     and b != self.holding]
+            while len(self.table_blocks(colour)) < ENDLESS_MIN_EACH and spare:
+                b = spare.pop(0)
+                avoid = [(self.env.body_pos(o)[:2], 0.075) for o in self.on_table] + [(tcp[:2], 0.1)]
+                xy = sample_positions(self.rng, 1, 0.0, BLOCK_X, BLOCK_Y, avoid=avoid)[0]
+                self._put_on_table(b, xy, self.rng)
+                self.log("restock", b)
+
+    def info(self) -> dict:
+        return {**super().info(), "correct_grasps": self.correct_grasps,
+                "grasped": [w for k, w, _ in self.events if k == "grasp"]}

@@ -1,0 +1,107 @@
+"""End-to-end loss (L = L_state + λ2 · L_diffusion) and the pure ``train_step``.
+
+Per window: the vision encoder runs batched over every frame, the state transition is
+scanned over the L window frames (teacher forcing or scheduled sampling), and the
+noise predictor is trained on the last ``diffusion_frames`` frames, conditioned on m_t,
+or on e_t with probability p_drop (classifier-free guidance training).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import optax
+
+from sage_jax.models import diffusion
+from sage_jax.models.sage import SAGE, encode_frames, epsilon, stack_observation_steps, transition_fn
+from sage_jax.models.state_transition import state_loss, state_recurrence
+from sage_jax.training import images as image_ops
+from sage_jax.training.optimizer import ema_decay, ema_update
+from sage_jax.training.state import TrainState
+
+
+@dataclasses.dataclass(frozen=True)
+class LossConfig:
+    crop: int
+    lambda2: float = 1.0
+    p_drop: float = 0.2
+    state_input: str = "scheduled_sampling"  # or "teacher_forcing"
+    scheduled_sampling_max: float = 0.5
+    scheduled_sampling_ramp_steps: int = 1000
+    ema_power: float = 0.75
+    ema_max: float = 0.9999
+
+    def __post_init__(self):
+        if self.state_input not in ("scheduled_sampling", "teacher_forcing"):
+            raise ValueError(f"train.state_input={self.state_input!r}: expected 'scheduled_sampling' or 'teacher_forcing'")
+
+
+def prepare_images(batch_images, rng, crop: int, train: bool):
+    out = {}
+    for i, (cam, img) in enumerate(sorted(batch_images.items())):
+        img = image_ops.to_float(img)
+        out[cam] = image_ops.random_crop(jax.random.fold_in(rng, i), img, crop) if train else image_ops.center_crop(img, crop)
+    return out
+
+
+def scheduled_sampling_prob(step, cfg: LossConfig):
+    if cfg.state_input == "teacher_forcing":
+        return jnp.float32(0.0)
+    ramp = jnp.clip(step.astype(jnp.float32) / max(cfg.scheduled_sampling_ramp_steps, 1), 0.0, 1.0)
+    return cfg.scheduled_sampling_max * ramp
+
+
+def compute_loss(params, batch, rng, step, *, model: SAGE, schedule: diffusion.Schedule, cfg: LossConfig,
+                 train: bool = True):
+    spec = model.spec
+    k_crop, k_ss, k_drop, k_noise, k_t = jax.random.split(rng, 5)
+    images = prepare_images(batch["images"], k_crop, cfg.crop, train)
+    frames = encode_frames(model, params, images, batch["proprio"])
+    e = stack_observation_steps(frames, spec.n_obs_steps)  # [B, L, D]
+    b, length, d = e.shape
+    n_diff = batch["action"].shape[1]
+    metrics = {}
+    if spec.use_state:
+        own = jax.random.bernoulli(k_ss, scheduled_sampling_prob(step, cfg), (b, length)) if train else None
+        m, logits, _ = state_recurrence(transition_fn(model, params), e, batch["stage_prev"], batch["stage"], own)
+        l_state = state_loss(logits, batch["stage"])
+        drop = jax.random.bernoulli(k_drop, cfg.p_drop, (b, n_diff, 1)) if train else jnp.zeros((b, n_diff, 1), bool)
+        cond = jnp.where(drop, e[:, -n_diff:], m[:, -n_diff:])
+        metrics["state_loss"] = l_state
+        metrics["stage_accuracy"] = jnp.mean(jnp.argmax(logits, -1) == jnp.argmax(batch["stage"], -1))
+    else:
+        l_state = jnp.float32(0.0)
+        cond = e[:, -n_diff:]
+    if not spec.use_diffusion:
+        metrics.update(loss=l_state, diffusion_loss=jnp.float32(0.0))
+        return l_state, metrics
+    actions = batch["action"].reshape((b * n_diff,) + batch["action"].shape[2:])
+    noise = jax.random.normal(k_noise, actions.shape, actions.dtype)
+    timesteps = jax.random.randint(k_t, (actions.shape[0],), 0, schedule.num_train_timesteps)
+    noisy = diffusion.add_noise(schedule, actions, noise, timesteps)
+    eps = epsilon(model, params, noisy, timesteps, cond.reshape(b * n_diff, d))
+    l_diff = jnp.mean((eps - noise) ** 2)
+    loss = l_state + cfg.lambda2 * l_diff
+    metrics.update(loss=loss, diffusion_loss=l_diff)
+    return loss, metrics
+
+
+def make_train_step(model: SAGE, schedule: diffusion.Schedule, tx: optax.GradientTransformation, cfg: LossConfig,
+                    lr_schedule=None):
+    """Returns the pure ``train_step(state, batch, rng) -> (state, metrics)`` (jit it with donation)."""
+
+    def train_step(state: TrainState, batch, rng):
+        step_rng = jax.random.fold_in(rng, state.step)
+        grad_fn = jax.value_and_grad(compute_loss, has_aux=True)
+        (_, metrics), grads = grad_fn(state.params, batch, step_rng, state.step, model=model, schedule=schedule, cfg=cfg)
+        updates, opt_state = tx.update(grads, state.opt_state, state.params)
+        params = optax.apply_updates(state.params, updates)
+        ema = ema_update(state.ema_params, params, ema_decay(state.step, cfg.ema_power, cfg.ema_max))
+        metrics["grad_norm"] = optax.global_norm(grads)
+        if lr_schedule is not None:
+            metrics["lr"] = lr_schedule(state.step)
+        return TrainState(state.step + 1, params, ema, opt_state), metrics
+
+    return train_step
