@@ -1,157 +1,41 @@
-"""Fakes for the runtime tests: a scripted push_buttons policy, a stallable camera.
-
-``ButtonsOraclePolicy`` implements PolicyLike with a scripted expert that reads the button
-positions and the completed-stage count from the sim env (an oracle, not a learned policy): it
-proves the runtime loop can complete the task; the learned-checkpoint test uses the real Policy.
-"""
+"""Shared setup for the runtime tests (the scripted stand-ins live in sage_jax.runtime.testing)."""
 
 from __future__ import annotations
 
 import threading
 import time
 
-import numpy as np
-
-from sage_jax.policy_api import PolicyOutput, PolicySpec
-
-ORDER = ("yellow", "pink", "blue")
-HOVER_Z = 0.09
-PRESS_Z = 0.034  # cap top is 0.045; 0.011 of travel counts as a press (>= 0.008)
-SPEED = 0.2  # m/s along the planned path
+from sage_jax.runtime.testing import ButtonsOraclePolicy, ProbePolicy, StallableCamera  # noqa: F401
 
 
-class ButtonsOraclePolicy:
-    """Chunks of waypoints towards the next button: hover above it, press down, come back up."""
+class InjectWhen:
+    """Run ``action`` (once) as soon as ``predicate()`` holds; records the time it fired."""
 
-    def __init__(self, env, *, n_action_steps: int = 8, fps: float = 10.0, latency: float = 0.0, lock=None,
-                 nan_at_chunk: int | None = None, offset_at_chunk: int | None = None,
-                 slow_at_step: int | None = None, slow_latency: float = 1.0, image_hw=(96, 96)):
-        self.env = env
-        self.lock = lock or threading.RLock()
-        self.spec = PolicySpec(task="push_buttons", fps=fps, cameras={"camera0": (image_hw[0], image_hw[1], 3)},
-                               proprio_dim=7, action_dim=7, stage_names=("press_yellow", "press_pink", "press_blue"),
-                               n_obs_steps=2, n_action_steps=n_action_steps, horizon=16)
-        self.latency = latency
-        self.nan_at_chunk = nan_at_chunk
-        self.offset_at_chunk = offset_at_chunk
-        self.slow_at_step = slow_at_step
-        self.slow_latency = slow_latency
-        self.steps = 0
-        self.chunks = 0
-        self.rot = None
-        self.calls = []  # (sample_chunk, inject_stage)
-        self.armed = False
+    def __init__(self, predicate, action, timeout: float = 60.0):
+        self.t = None
+        self._cancel = threading.Event()
 
-    def reset(self) -> None:
-        self.rot = None
-        self.steps = 0  # fault injections count from the end of the warm-up (its reset())
-        self.chunks = 0
-        self.armed = True
+        def body():
+            deadline = time.monotonic() + timeout
+            while not self._cancel.is_set() and time.monotonic() < deadline:
+                if predicate():
+                    self.t = time.monotonic()
+                    action()
+                    return
+                time.sleep(0.005)
 
-    def _status(self):
-        with self.lock:
-            _, completed, _, _ = self.env.status()
-            positions = {b: np.array(p, float) for b, p in self.env.task.positions.items()}
-            depressed = any(d > 0.004 for d in self.env.task.depression.values())
-        return completed, positions, depressed
+        self._thread = threading.Thread(target=body, name="inject", daemon=True)
+        self._thread.start()
 
-    def step(self, observation, *, sample_chunk, inject_stage=None):
-        self.calls.append((bool(sample_chunk), inject_stage))
-        assert observation["rgb"]["camera0"].shape == tuple(self.spec.cameras["camera0"])
-        assert observation["rgb"]["camera0"].dtype == np.uint8
-        proprio = np.asarray(observation["proprio"], np.float64)
-        assert proprio.shape == (7,)
-        if self.rot is None:
-            self.rot = proprio[3:6].copy()
-        delay = self.latency
-        if self.armed and self.slow_at_step is not None and self.steps >= self.slow_at_step:
-            delay = self.slow_latency
-        if delay:
-            time.sleep(delay)
-        self.steps += 1
-        completed, positions, depressed = self._status()
-        stage = min(completed, 2) if inject_stage is None else int(inject_stage)
-        probs = np.full(3, 0.05, np.float32)
-        probs[stage] = 0.9
-        if not sample_chunk:
-            return PolicyOutput(probs, None)
-        chunk = self._plan(proprio, completed, positions, depressed)
-        if self.armed and self.nan_at_chunk is not None and self.chunks >= self.nan_at_chunk:
-            chunk[:, 0] = np.nan
-        if self.armed and self.offset_at_chunk is not None and self.chunks >= self.offset_at_chunk:
-            chunk[:, 2] += 2.0  # 2 m up: far outside any workspace box
-        self.chunks += 1
-        return PolicyOutput(probs, chunk.astype(np.float32))
-
-    def _plan(self, proprio, completed, positions, depressed):
-        n, dt = self.spec.n_action_steps, 1.0 / self.spec.fps
-        p = proprio[:3].copy()
-        out = []
-        goal_b = ORDER[min(completed, 2)]
-        goal = positions[goal_b]
-        going_up = depressed  # a button is down: come back up first
-        for _ in range(n):
-            if completed >= 3:
-                tgt = np.array([p[0], p[1], HOVER_Z])
-            elif going_up:
-                tgt = np.array([p[0], p[1], HOVER_Z])
-                if p[2] >= HOVER_Z - 1e-3:
-                    going_up = False
-            else:
-                horiz = np.hypot(*(goal[:2] - p[:2]))
-                if horiz > 0.004:
-                    z = max(p[2], HOVER_Z) if horiz > 0.02 else HOVER_Z
-                    tgt = np.array([goal[0], goal[1], z])
-                    if p[2] > HOVER_Z + 0.01:
-                        tgt[2] = HOVER_Z
-                else:
-                    tgt = np.array([goal[0], goal[1], PRESS_Z])
-            d = tgt - p
-            dist = np.linalg.norm(d)
-            step = SPEED * dt
-            p = tgt if dist <= step else p + d / dist * step
-            out.append(np.concatenate([p, self.rot, [0.08]]))
-        return np.stack(out)
+    def cancel(self):
+        self._cancel.set()
+        self._thread.join(timeout=5)
 
 
-class StallableCamera:
-    """Wraps a started-or-not camera; after ``stall()`` the newest frame stops updating."""
+def moving(policy, steps: int = 10):
+    """True once the policy loop (after the warm-up) has made ``steps`` steps: the arm is being driven."""
+    return lambda: policy.armed and policy.steps >= steps
 
-    def __init__(self, inner):
-        self.inner = inner
-        self.name = f"stallable({inner.name})"
-        self._stalled = None
-        self.stalled_at = None
-
-    @property
-    def fps(self):
-        return self.inner.fps
-
-    def start(self, timeout=10.0):
-        self.inner.start(timeout)
-        return self
-
-    def stop(self):
-        self.inner.stop()
-
-    def stall(self):
-        self._stalled = self.inner.latest()
-        self.stalled_at = time.monotonic()
-
-    def latest(self):
-        return self._stalled if self._stalled is not None else self.inner.latest()
-
-    def age(self, now=None):
-        if self._stalled is None:
-            return self.inner.age(now)
-        return (time.monotonic() if now is None else now) - self._stalled.timestamp
-
-    @property
-    def error(self):
-        return self.inner.error
-
-
-# ---------------------------------------------------------------------------- shared setup
 BOX_LOW = (-0.8, -0.5, 0.02)
 BOX_HIGH = (-0.1, 0.5, 0.5)
 

@@ -136,3 +136,73 @@ def test_recorder_refuses_a_dataset_of_another_task(tmp_path):
     kw["task"] = "sort_blocks"
     with pytest.raises(ValueError, match="--record"):
         EpisodeRecorder(tmp_path, **kw, log=lambda *_: None)
+
+
+class _FakeIO:
+    def __init__(self, ok=True):
+        self.calls, self.ok = [], ok
+
+    def setStandardDigitalOut(self, pin, level):
+        self.calls.append(("std", pin, level))
+        return self.ok
+
+    def setToolDigitalOut(self, pin, level):
+        self.calls.append(("tool", pin, level))
+        return self.ok
+
+
+class _FakeReceive:
+    def __init__(self, io):
+        self.io = io
+
+    def getDigitalOutState(self, bit):
+        levels = [lv for kind, pin, lv in self.io.calls if (pin + (16 if kind == "tool" else 0)) == bit]
+        return levels[-1] if levels else False
+
+
+def test_digital_output_gripper_sends_only_on_change_and_reads_back():
+    from sage_jax.runtime.gripper import DigitalOutputGripper
+
+    io = _FakeIO()
+    g = DigitalOutputGripper(io, _FakeReceive(io), pin=3, open_width=0.08, closed_width=0.0)
+    for w in (0.08, 0.07, 0.01, 0.0, 0.0, 0.08):
+        g.command(w)
+    assert io.calls == [("std", 3, False), ("std", 3, True), ("std", 3, False)]
+    assert g.width() == 0.08
+    g.command(0.0)
+    assert g.width() == 0.0
+    bad = DigitalOutputGripper(_FakeIO(ok=False), None, pin=0)
+    with pytest.raises(RuntimeFault) as e:
+        bad.command(0.0)
+    assert e.value.kind == "command_failed"
+    with pytest.raises(ValueError, match="--gripper_do"):
+        DigitalOutputGripper(io, None, pin=9)
+
+
+def test_opencv_camera_reads_a_video_file_resizes_and_goes_stale(tmp_path):
+    import cv2
+    import time
+
+    from sage_jax.runtime.camera import OpenCVCamera
+
+    path = str(tmp_path / "clip.avi")
+    w = cv2.VideoWriter(path, cv2.VideoWriter_fourcc(*"MJPG"), 30.0, (160, 120))
+    assert w.isOpened()
+    for t in range(20):
+        frame = np.zeros((120, 160, 3), np.uint8)
+        frame[:, :, 2] = 200  # red in BGR
+        w.write(frame)
+    w.release()
+    cam = OpenCVCamera(path, (32, 32)).start(timeout=5)
+    try:
+        f = cam.latest()
+        assert f.image.shape == (32, 32, 3) and f.image.dtype == np.uint8
+        assert f.image[..., 0].mean() > 150 and f.image[..., 2].mean() < 50  # converted to RGB
+        deadline = time.monotonic() + 5
+        while cam.error is None and time.monotonic() < deadline:  # the file ends: a read fails
+            time.sleep(0.01)
+        assert cam.error is not None and cam.age() > 0
+    finally:
+        cam.stop()
+    with pytest.raises(RuntimeError, match="--camera"):
+        OpenCVCamera(str(tmp_path / "missing.avi"), (32, 32)).start(timeout=2)

@@ -158,7 +158,11 @@ class Camera:
 
 
 class OpenCVCamera(Camera):
-    """A UVC/V4L2 device through ``cv2.VideoCapture`` (BGR converted to RGB)."""
+    """A UVC/V4L2 device through ``cv2.VideoCapture`` (BGR converted to RGB).
+
+    ``device``: an index (``0``), a V4L2 path (``/dev/video0``, opened with CAP_V4L2), or a video
+    file (played at the file's pace; when it ends the camera reports an error and goes stale).
+    """
 
     def __init__(self, device, hw, *, fps: float = 30.0, latency: float = 0.0, capture_size=None):
         super().__init__(hw, fps=0.0, latency=latency)  # the device paces itself
@@ -171,8 +175,10 @@ class OpenCVCamera(Camera):
     def _open(self) -> None:
         import cv2
 
-        cap = cv2.VideoCapture(self.device, cv2.CAP_V4L2) if isinstance(self.device, str) else cv2.VideoCapture(
-            self.device)
+        if isinstance(self.device, str) and self.device.startswith("/dev/"):
+            cap = cv2.VideoCapture(self.device, cv2.CAP_V4L2)
+        else:  # a device index, or a video file (tests)
+            cap = cv2.VideoCapture(self.device)
         if not cap.isOpened():
             raise RuntimeError(f"--camera {self.device}: OpenCV could not open the device (expected an index like 0 "
                                "or a path like /dev/video0)")

@@ -3,7 +3,7 @@
 Every tick: the newest camera frame (with its capture time) and the newest robot state make an
 observation; ``policy.step`` advances the stage estimate on every frame and samples an action
 chunk every ``steps_per_chunk`` ticks (default ``spec.n_action_steps``).  Row ``j`` of a chunk is
-the action for ``t_obs + j / frequency`` (``t_obs`` = the frame's capture time); rows already due
+the action for ``t_obs + j / spec.fps`` (``t_obs`` = the frame's capture time); rows already due
 (not later than ``now + drop_margin``) are dropped and the rest replace the servo loop's unexecuted
 tail.  If all rows are late the last one is sent one servo period ahead (counted as ``late_chunks``).
 With ``temporal_ensemble`` > 0, overlapping predictions for the same tick are averaged with weights
@@ -32,6 +32,7 @@ class PolicyLoopConfig:
     drop_margin: float = 0.01  # s
     temporal_ensemble: float = 0.0  # 0 = off
     camera_name: str = "camera0"
+    action_dt: float = 0.0  # s between chunk rows: 1 / the policy's training fps (0 = 1 / frequency)
 
 
 @dataclasses.dataclass
@@ -158,7 +159,7 @@ class PolicyLoop:
                 chunk_tick = k
                 if ens is not None:
                     chunk = ens.add(k, chunk)
-                times = frame.timestamp + dt * np.arange(len(chunk))
+                times = frame.timestamp + (cfg.action_dt or dt) * np.arange(len(chunk))
                 keep = times > time.monotonic() + cfg.drop_margin
                 res.dropped_actions += int((~keep).sum())
                 if keep.any():

@@ -63,6 +63,8 @@ class RunConfig:
     sim_seed: int = 0
     emulate: bool = False  # ur5 only: start an emulated controller at robot_ip backed by a sim env
     camera_latency: float = 0.0
+    watchdog_hz: float = 10.0  # ur5: setWatchdog frequency (0 = off)
+    rt_priority: int = 0  # SCHED_FIFO priority of the servo thread (0 = normal scheduling)
     switch_interval: float = 0.0005  # sys.setswitchinterval while running (GIL hand-over latency)
 
 
@@ -114,6 +116,29 @@ class _Signals:
             signal.signal(sig, old)
 
 
+def _validate(cfg: RunConfig, injected_scene: bool = False) -> None:
+    """Flag checks that need nothing loaded (so a typo fails in milliseconds, naming the flag)."""
+    if cfg.robot not in ("ur5", "sim"):
+        raise ValueError(f"--robot: {cfg.robot!r}, expected 'ur5' or 'sim'")
+    if cfg.robot == "ur5":
+        from sage_jax.runtime.backends.ur5 import check_servo_params
+
+        check_servo_params(cfg.lookahead, cfg.gain, cfg.servo_frequency)
+    if cfg.emulate and cfg.robot != "ur5":
+        raise ValueError("--emulate: only with --robot ur5 (it starts an emulated UR controller at --robot_ip)")
+    if cfg.camera == "sim" and not (cfg.robot == "sim" or cfg.emulate or cfg.dry_run or injected_scene):
+        raise ValueError("--camera sim: renders a simulated scene, so it needs --robot sim, --emulate or --dry_run; "
+                         "for a real camera give a device index like --camera 0")
+    if cfg.max_duration <= 0:
+        raise ValueError(f"--max_duration: {cfg.max_duration} s, expected > 0")
+    if cfg.watchdog_hz < 0:
+        raise ValueError(f"--watchdog_hz: {cfg.watchdog_hz}, expected >= 0 (0 = off)")
+    if not 0 <= cfg.rt_priority <= 99:
+        raise ValueError(f"--rt_priority: {cfg.rt_priority}, expected 0 (off) to 99")
+    if cfg.temporal_ensemble < 0:
+        raise ValueError(f"--temporal_ensemble: {cfg.temporal_ensemble}, expected >= 0 (0 = off)")
+
+
 def _load_policy(cfg: RunConfig):
     if not cfg.checkpoint:
         raise ValueError("--checkpoint: required (a checkpoint directory written by sage_jax.train)")
@@ -121,11 +146,28 @@ def _load_policy(cfg: RunConfig):
         from sage_jax.policy import Policy
     except ImportError as e:
         raise ValueError(f"--checkpoint: cannot load policies, sage_jax.policy is missing ({e})") from e
-    return Policy.load(cfg.checkpoint)
+    try:
+        return Policy.load(cfg.checkpoint)
+    except Exception as e:  # noqa: BLE001 -- a bad checkpoint is a configuration error
+        msg = str(e) if "--checkpoint" in str(e) else f"--checkpoint {cfg.checkpoint}: could not load the policy: {e}"
+        raise ValueError(msg) from e
 
 
-def _limits(cfg: RunConfig, env=None, initial_pose=None) -> SafetyLimits:
+def _limits(cfg: RunConfig, policy, env=None) -> SafetyLimits:
+    """Flags > the checkpoint's runtime.json 'safety' > the checkpoint's config.robot > (sim only) the env's box."""
     base = safety.load_checkpoint_limits(cfg.checkpoint) if cfg.checkpoint else None
+    if base is None:
+        robot = dict(getattr(policy, "robot_limits", None) or {})
+        if robot:
+            where = f"--checkpoint {cfg.checkpoint} config.robot"
+            try:
+                base = SafetyLimits.from_mapping({
+                    "workspace_low": robot["workspace_low"], "workspace_high": robot["workspace_high"],
+                    **({"max_pos_speed": float(robot["max_linear_speed"])} if "max_linear_speed" in robot else {}),
+                    **({"max_rot_speed": float(robot["max_angular_speed"])} if "max_angular_speed" in robot else {})},
+                    where)
+            except KeyError as e:
+                raise ValueError(f"{where}: missing key {e}") from e
     overrides = dict(max_pos_speed=cfg.max_pos_speed, max_rot_speed=cfg.max_rot_speed,
                      workspace_tolerance=cfg.workspace_tolerance)
     if base is None and cfg.workspace_low is None and cfg.robot == "sim":
@@ -150,14 +192,14 @@ def run(cfg: RunConfig, *, policy=None, backend=None, camera=None, env=None, emu
     """Run the robot; never raises for runtime faults (they become the exit code and message)."""
     t_setup = time.monotonic()
     started: list = []  # cleanup stack
-    sup: Optional[Supervisor] = None
+    sup = Supervisor()  # from the start, so SIGINT/SIGTERM during setup also exit cleanly
+    signals = _Signals(sup).__enter__()
     servo: Optional[ServoLoop] = None
     recorder = None
     result = RunResult(1, "not started")
     old_switch = sys.getswitchinterval()
     try:
-        if cfg.robot not in ("ur5", "sim"):
-            raise ValueError(f"--robot: {cfg.robot!r}, expected 'ur5' or 'sim'")
+        _validate(cfg, injected_scene=camera is not None or emulator is not None)
         if policy is None:
             policy = _load_policy(cfg)
         spec = policy.spec
@@ -172,8 +214,6 @@ def run(cfg: RunConfig, *, policy=None, backend=None, camera=None, env=None, emu
         if not 1 <= steps_per_chunk <= spec.n_action_steps:
             raise ValueError(f"--steps_per_chunk: {steps_per_chunk} out of range [1, n_action_steps="
                              f"{spec.n_action_steps}]")
-        if cfg.max_duration <= 0:
-            raise ValueError(f"--max_duration: {cfg.max_duration} s, expected > 0")
         budget = cfg.inference_budget or 1.0 / frequency
         max_age = cfg.max_frame_age or 3.0 / frequency
         for s in cfg.inject_states:
@@ -192,10 +232,12 @@ def run(cfg: RunConfig, *, policy=None, backend=None, camera=None, env=None, emu
                 started.append(("emulator", emulator.stop))
         log(f"robot: {backend.name} at {cfg.robot_ip if backend.name == 'ur5' else 'in-process'}; "
             f"policy: {spec.describe()}")
+        started.append(("backend", None))  # shutdown() copes with half-made connections
         backend.connect()
-        started.append(("backend", None))
+        if getattr(backend, "pacing_note", ""):
+            log(f"note: {backend.pacing_note}")
         state0 = backend.state()
-        limits = _limits(cfg, env, state0.tcp_pose)
+        limits = _limits(cfg, policy, env)
         log(f"safety: box low={list(limits.workspace_low)} high={list(limits.workspace_high)} "
             f"max_pos_speed={limits.max_pos_speed} m/s max_rot_speed={limits.max_rot_speed} rad/s")
         if camera is None:
@@ -203,20 +245,23 @@ def run(cfg: RunConfig, *, policy=None, backend=None, camera=None, env=None, emu
         camera.start()
         started.append(("camera", camera.stop))
 
-        sup = Supervisor(max_frame_age=max_age, inference_budget=budget)
+        _abort_if_stopping(sup)
+        sup.max_frame_age, sup.inference_budget = max_age, budget
         loop_cfg = PolicyLoopConfig(frequency=frequency, steps_per_chunk=steps_per_chunk, inference_budget=budget,
                                     max_frame_age=max_age, max_duration=cfg.max_duration,
-                                    temporal_ensemble=cfg.temporal_ensemble, camera_name=camera_name)
+                                    temporal_ensemble=cfg.temporal_ensemble, camera_name=camera_name,
+                                    action_dt=1.0 / float(spec.fps))
         if cfg.record:
             from sage_jax.runtime.recorder import EpisodeRecorder
             recorder = EpisodeRecorder(cfg.record, task=spec.task, fps=frequency, stage_names=spec.stage_names,
                                        cameras=spec.cameras, camera_name=camera_name,
                                        metadata={"source": "run_robot", "robot": backend.name}, log=log)
             result.recorded.extend(recorder.recovered)
-        servo = ServoLoop(backend, limits, sup)
+        servo = ServoLoop(backend, limits, sup, rt_priority=cfg.rt_priority)
         loop = PolicyLoop(policy, backend, camera, servo, sup, loop_cfg, recorder=recorder, log=log)
 
         # ---- warm up before anything moves
+        _abort_if_stopping(sup)
         lat = loop.warm_up(cfg.warmup_steps)
         result.warmup_ms = [round(1e3 * x, 2) for x in lat]
         log(f"warm-up: policy step {', '.join(f'{1e3 * x:.1f}' for x in lat)} ms (budget {1e3 * budget:.0f} ms); "
@@ -231,52 +276,48 @@ def run(cfg: RunConfig, *, policy=None, backend=None, camera=None, env=None, emu
         sys.setswitchinterval(cfg.switch_interval)
         sup.camera = camera
         episodes = [int(s) for s in cfg.inject_states] or [-1]
-        with _Signals(sup):
-            state = backend.state()
-            servo.start(np.concatenate([state.tcp_pose, [state.gripper_width]]))
-            for i, inject in enumerate(episodes):
-                if sup.stopping:
-                    break
-                if i > 0:
-                    _next_episode(backend, camera, servo, sup, state0, limits, log)
-                ep = _run_episode_thread(loop, sup, None if inject < 0 else inject, recorder,
-                                         {"inject_stage": inject, "episode_in_run": i, "robot": backend.name,
-                                          "dry_run": cfg.dry_run}, result, log)
-                result.episodes.append(dataclasses.asdict(ep))
-            sup.finish("all episodes done")
-            servo.join(timeout=5.0)
+        _abort_if_stopping(sup)
+        state = backend.state()
+        servo.start(np.concatenate([state.tcp_pose, [state.gripper_width]]))
+        for i, inject in enumerate(episodes):
+            if sup.stopping:
+                break
+            if i > 0:
+                _next_episode(backend, camera, servo, sup, state0, limits, log)
+            ep = _run_episode_thread(loop, sup, None if inject < 0 else inject, recorder,
+                                     {"inject_stage": inject, "episode_in_run": i, "robot": backend.name,
+                                      "dry_run": cfg.dry_run}, result, log)
+            result.episodes.append(dataclasses.asdict(ep))
+        sup.finish("all episodes done")
+        servo.join(timeout=5.0)
     except RuntimeFault as f:
-        if sup is not None:
-            sup.raise_fault(f)
-        else:
-            result.exit_code, result.message, result.fault_kind = f.exit_code, str(f), f.kind
+        sup.raise_fault(f)
     except ValueError as e:
-        result.exit_code, result.message, result.fault_kind = 2, f"configuration error: {e}", "config"
-        if sup is not None:
-            sup.raise_fault(RuntimeFault("config", str(e)))
+        if sup.raise_fault(RuntimeFault("config", str(e))):
+            result.exit_code, result.message, result.fault_kind = 2, f"configuration error: {e}", "config"
+    except KeyboardInterrupt:  # SIGINT before the handler was in place
+        sup.raise_fault(RuntimeFault("sigint", "received SIGINT: stopping the arm"))
     except BaseException as e:  # noqa: BLE001 -- every exit path stops the arm
-        msg = f"{type(e).__name__}: {e}"
         log(traceback.format_exc())
-        if sup is not None:
-            sup.raise_fault(RuntimeFault("exception", msg))
-        else:
-            result.exit_code, result.message, result.fault_kind = 12, f"[exception] {msg}", "exception"
+        sup.raise_fault(RuntimeFault("exception", f"{type(e).__name__}: {e}"))
     finally:
         try:
-            if sup is not None:
-                sup.finish("shutdown")
+            sup.finish("shutdown")
             if servo is not None:
                 if not servo.join(timeout=5.0):
                     log("servo thread did not stop within 5 s")
                 result.stop_sent_at, result.stop_returned_at = servo.stop_sent_at, servo.stop_returned_at
                 result.stop_ack = servo.stop_ack
                 result.servo_periods_ms = 1e3 * servo.periods()
-            if sup is not None:
-                result.fault_time = sup.fault_time
-                if sup.fault is not None:
-                    result.exit_code, result.message, result.fault_kind = (sup.fault.exit_code, str(sup.fault),
-                                                                          sup.fault.kind)
-                elif result.fault_kind is None:
+            result.fault_time = sup.fault_time
+            if sup.fault is not None and sup.fault.kind == "config":
+                result.exit_code, result.fault_kind = 2, "config"
+                result.message = f"configuration error: {sup.fault.message}"
+            elif sup.fault is not None:
+                result.exit_code, result.message, result.fault_kind = (sup.fault.exit_code, str(sup.fault),
+                                                                      sup.fault.kind)
+            else:
+                if result.fault_kind is None:
                     result.exit_code, result.message = 0, "finished: " + "; ".join(
                         e["end_reason"] for e in result.episodes)
             if backend is not None and any(n == "backend" for n, _ in started):
@@ -289,11 +330,18 @@ def run(cfg: RunConfig, *, policy=None, backend=None, camera=None, env=None, emu
                         log(f"{name}: stop failed: {e}")
         finally:
             sys.setswitchinterval(old_switch)
+            signals.__exit__(None, None, None)  # only now: a second Ctrl-C cannot interrupt the shutdown
     log(("OK " if result.exit_code == 0 else f"EXIT {result.exit_code} ") + result.message)
     if result.time_to_stop is not None and result.exit_code != 0:
         log(f"servoStop sent {1e3 * result.time_to_stop:.1f} ms after the fault (acknowledged={result.stop_ack}); "
             f"shutdown: {', '.join(result.shutdown)}")
     return result
+
+
+def _abort_if_stopping(sup: Supervisor) -> None:
+    """Between setup steps: a signal that came in meanwhile ends the run before anything moves."""
+    if sup.fault is not None:
+        raise sup.fault
 
 
 def _run_episode_thread(loop: PolicyLoop, sup: Supervisor, inject, recorder, info, result: RunResult,
@@ -381,7 +429,7 @@ def _make_backend(cfg: RunConfig, env, emulator_box: list):
                                     open_width=cfg.gripper_open_width, closed_width=cfg.gripper_closed_width)
 
     return UR5Backend(cfg.robot_ip, servo_frequency=cfg.servo_frequency, lookahead=cfg.lookahead, gain=cfg.gain,
-                      dry_run=cfg.dry_run, gripper_factory=gripper, pacing=cfg.pacing,
+                      dry_run=cfg.dry_run, gripper_factory=gripper, pacing=cfg.pacing, watchdog_hz=cfg.watchdog_hz,
                       task_status=(lambda: _env_status(env)) if env is not None else None)
 
 

@@ -9,6 +9,7 @@ finish, it calls ``stop_motion()`` (servoStop) from this thread, records when, a
 
 from __future__ import annotations
 
+import os
 import threading
 import time
 import traceback
@@ -23,7 +24,8 @@ from sage_jax.runtime.supervisor import Supervisor
 
 
 class ServoLoop:
-    def __init__(self, backend, limits: SafetyLimits, supervisor: Supervisor, *, max_cycles_logged: int = 200_000):
+    def __init__(self, backend, limits: SafetyLimits, supervisor: Supervisor, *, max_cycles_logged: int = 200_000,
+                 rt_priority: int = 0):
         self.backend = backend
         self.limits = limits
         self.supervisor = supervisor
@@ -39,6 +41,8 @@ class ServoLoop:
         self.stop_returned_at: Optional[float] = None
         self.stop_ack: Optional[bool] = None
         self.error_trace: Optional[str] = None
+        self.rt_priority = int(rt_priority)
+        self.rt_status = "off"
 
     # ------------------------------------------------------------------ policy-side API
     def schedule(self, times, poses) -> None:
@@ -64,6 +68,9 @@ class ServoLoop:
     # ------------------------------------------------------------------ thread
     def start(self, initial_pose7) -> None:
         initial = safety.check_finite(initial_pose7, "initial robot state")
+        arm_watchdog = getattr(self.backend, "arm_watchdog", None)
+        if arm_watchdog is not None:
+            arm_watchdog()
         self._traj = PoseTrajectory.hold(initial, time.monotonic())
         self.last_target = initial
         self._thread = threading.Thread(target=self._run, name="servo-loop", daemon=True)
@@ -79,8 +86,19 @@ class ServoLoop:
     def alive(self) -> bool:
         return self._thread is not None and self._thread.is_alive()
 
+    def _set_rt_priority(self) -> None:
+        """SCHED_FIFO for this thread only (Linux; needs root or CAP_SYS_NICE). Failure is not fatal."""
+        if self.rt_priority <= 0:
+            return
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self.rt_priority))
+            self.rt_status = f"SCHED_FIFO {self.rt_priority}"
+        except (AttributeError, OSError) as e:
+            self.rt_status = f"not set ({e})"
+
     def _run(self) -> None:
         backend, sup, dt = self.backend, self.supervisor, self.dt
+        self._set_rt_priority()
         try:
             while True:
                 t0 = backend.init_period()
@@ -118,6 +136,13 @@ class ServoLoop:
             self.stop_ack = False
             self.error_trace = (self.error_trace or "") + f"\nservoStop raised {e!r}"
         self.stop_returned_at = time.monotonic()
+        refine = getattr(self.backend, "refine_fault", None)
+        fault = self.supervisor.fault
+        if refine is not None and fault is not None:
+            try:
+                self.supervisor.refine_fault(refine(fault))
+            except Exception:
+                pass
 
     def periods(self) -> np.ndarray:
         n = min(self.n_cycles, len(self.cycle_starts))

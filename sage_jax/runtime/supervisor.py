@@ -37,6 +37,12 @@ class Supervisor:
             self.finished.set()
             return True
 
+    def refine_fault(self, fault: RuntimeFault) -> None:
+        """Replace the recorded fault by a more specific one (same moment); only if one is recorded."""
+        with self._lock:
+            if self.fault is not None:
+                self.fault = fault
+
     def finish(self, reason: str) -> bool:
         with self._lock:
             if self.finished.is_set():

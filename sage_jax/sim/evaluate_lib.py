@@ -105,6 +105,7 @@ def run_trial(env, policy, seed: int, max_steps: int, inject: Sequence[int] | No
     chunk, idx = None, 0
     t0 = time.time()
     res = None
+    policy_error = ""
     for t in range(max_steps):
         inject_stage = None
         if inject is not None:
@@ -122,8 +123,12 @@ def run_trial(env, policy, seed: int, max_steps: int, inject: Sequence[int] | No
         probs.append(np.asarray(out.stage_probs, np.float32).reshape(-1))
         if keep_frames:
             frames.append(obs["rgb"]["camera0"])
-        res = env.step(chunk[idx])
+        action = chunk[idx]
         idx += 1
+        if action.shape != (env.spec.action_dim,) or not np.all(np.isfinite(action)):
+            policy_error = f"policy produced an invalid action {action.tolist()} at step {t}"
+            break
+        res = env.step(action)
         obs = res.obs
         if res.done and inject is None:  # with injection the trial runs through the whole sequence
             break
@@ -132,11 +137,11 @@ def run_trial(env, policy, seed: int, max_steps: int, inject: Sequence[int] | No
     result = {
         "seed": int(seed),
         "stages_completed": int(completed),
-        "failed": bool(failed),
-        "success": bool(done and not failed and completed >= task.num_stages),
+        "failed": bool(failed or policy_error),
+        "success": bool(done and not failed and not policy_error and completed >= task.num_stages),
         "steps": len(truth),
         "seconds": time.time() - t0,
-        "failure_reason": task.failure_reason,
+        "failure_reason": policy_error or task.failure_reason,
         "stage_probs": np.stack(probs) if probs else np.zeros((0, spec.num_stages), np.float32),
         "truth": np.asarray(truth, np.int32),
     }

@@ -14,6 +14,7 @@ Facts this module relies on (``shared/reference/ur_rtde_runtime.md``):
 
 from __future__ import annotations
 
+import threading
 import time
 from typing import Callable, Optional
 
@@ -67,11 +68,14 @@ class UR5Backend:
 
     def __init__(self, host: str, *, servo_frequency: float = 0.0, lookahead: float = 0.1, gain: float = 300.0,
                  dry_run: bool = False, gripper_factory: Optional[Callable] = None, pacing: str = "rtde",
-                 interfaces: Optional[Callable] = None, task_status: Optional[Callable] = None):
+                 interfaces: Optional[Callable] = None, task_status: Optional[Callable] = None,
+                 connect_timeout: float = 20.0, watchdog_hz: float = 10.0):
         check_servo_params(lookahead, gain, servo_frequency)
         if pacing not in ("rtde", "monotonic"):
             raise ValueError(f"--pacing: {pacing!r}, expected 'rtde' (initPeriod/waitPeriod) or 'monotonic'")
         self.host = host
+        self.connect_timeout = float(connect_timeout)
+        self.watchdog_hz = float(watchdog_hz)
         self.servo_frequency = float(servo_frequency)
         self.lookahead = float(lookahead)
         self.gain = float(gain)
@@ -86,17 +90,42 @@ class UR5Backend:
         self._stopped = False
         self._shut = False
         self.stop_ack: Optional[bool] = None
+        self.pacing_note = ""
 
     # ------------------------------------------------------------------ connection
     def connect(self) -> None:
+        """Build the interfaces in a helper thread, so a controller that never answers cannot hang us."""
         freq = self.servo_frequency if self.servo_frequency > 0 else -1.0
-        try:
-            self.c, self.r, self.io = self._interfaces(self.host, freq, self.moves)
-        except RuntimeError as e:
-            raise RuntimeFault("connection_lost", f"--robot_ip {self.host}: could not connect through ur_rtde: {e}") from e
+        box: dict = {}
+
+        def build():
+            try:
+                box["ifaces"] = self._interfaces(self.host, freq, self.moves)
+            except BaseException as e:  # noqa: BLE001 -- handed to the caller
+                box["error"] = e
+
+        th = threading.Thread(target=build, name="ur5-connect", daemon=True)
+        th.start()
+        th.join(self.connect_timeout)
+        if th.is_alive():
+            raise RuntimeFault("connection_lost", f"--robot_ip {self.host}: ur_rtde did not connect within "
+                                                  f"{self.connect_timeout:.0f} s (is the controller on and reachable?)")
+        if "error" in box:
+            e = box["error"]
+            if isinstance(e, RuntimeError):
+                raise RuntimeFault("connection_lost",
+                                   f"--robot_ip {self.host}: could not connect through ur_rtde: {e}") from e
+            raise e
+        self.c, self.r, self.io = box["ifaces"]
         if self.servo_frequency <= 0:
             self.servo_frequency = self._controller_frequency()
         self._pacer = MonotonicPacer(self.servo_frequency)
+        period_ms = 1000.0 / self.servo_frequency
+        if self.pacing == "rtde" and abs(period_ms - round(period_ms)) > 1e-6:
+            # waitPeriod truncates to whole ms: 300 Hz would run at 333 Hz with servoL time 1/300
+            self.pacing = "monotonic"
+            self.pacing_note = (f"--servo_frequency {self.servo_frequency:g} Hz is not a whole number of ms; "
+                                "ur_rtde waitPeriod would truncate it, so monotonic pacing is used")
         if self._gripper_factory is not None:
             self.gripper = self._gripper_factory(self.io, self.r)
 
@@ -135,6 +164,39 @@ class UR5Backend:
             raise RuntimeFault("program_stopped", f"{self.host}: the ur_rtde control script is not running "
                                                   "(stopped from the pendant or replaced by another program)")
 
+    def arm_watchdog(self) -> None:
+        """setWatchdog(watchdog_hz): the control script stops itself if servo packages stop coming
+        (e.g. the connection drops). Called right before streaming starts (not during warm-up)."""
+        if self.c is None or not self.moves or self.watchdog_hz <= 0:
+            return
+        if not self.c.setWatchdog(self.watchdog_hz):
+            self.check()
+            raise RuntimeFault("command_failed", f"{self.host}: setWatchdog({self.watchdog_hz:g}) returned False")
+
+    def refine_fault(self, fault: RuntimeFault, wait: float = 0.1) -> RuntimeFault:
+        """After the stop: a more specific reason than 'script not running' / 'servoL returned False'.
+
+        The control and receive interfaces have separate RTDE streams, so the control script can be
+        seen stopped a few packages before the receive side shows the e-stop/protective-stop bit.
+        """
+        if fault.kind not in ("program_stopped", "command_failed") or self.r is None:
+            return fault
+        deadline = time.monotonic() + wait
+        while True:
+            try:
+                if self.r.isConnected():
+                    if self.r.isEmergencyStopped():
+                        return RuntimeFault("emergency_stop", f"{self.host}: emergency stop is active; release it on "
+                                                              "the pendant and inspect the scene before restarting")
+                    if self.r.isProtectiveStopped():
+                        return RuntimeFault("protective_stop", f"{self.host}: protective stop; inspect its cause, then "
+                                                               "unlock it on the pendant before restarting")
+            except RuntimeError:
+                return fault
+            if time.monotonic() >= deadline:
+                return fault
+            time.sleep(0.005)
+
     # ------------------------------------------------------------------ pacing
     def init_period(self):
         if self.pacing == "rtde" and self.c is not None:
@@ -152,12 +214,15 @@ class UR5Backend:
         if not self.moves or self._stopped:
             return
         pose = [float(v) for v in pose7[:6]]
-        ok = self.c.servoL(pose, 0.5, 0.5, 1.0 / self.servo_frequency, self.lookahead, self.gain)
-        if not ok:
-            self.check()  # a more specific reason if there is one
-            raise RuntimeFault("command_failed", f"{self.host}: servoL returned False")
-        if self.gripper is not None:
-            self.gripper.command(float(pose7[6]))
+        try:
+            ok = self.c.servoL(pose, 0.5, 0.5, 1.0 / self.servo_frequency, self.lookahead, self.gain)
+            if not ok:
+                self.check()  # a more specific reason if there is one
+                raise RuntimeFault("command_failed", f"{self.host}: servoL returned False")
+            if self.gripper is not None:
+                self.gripper.command(float(pose7[6]))
+        except RuntimeError as e:  # ur_rtde raises when the socket write fails (e.g. connection reset)
+            raise RuntimeFault("connection_lost", f"{self.host}: ur_rtde raised {e!r} while streaming") from e
 
     def stop_motion(self) -> bool:
         if self._stopped:
@@ -167,6 +232,9 @@ class UR5Backend:
             self.stop_ack = True
             return True
         try:
+            if not self.c.isConnected():  # nothing can reach the controller; don't wait for it
+                self.stop_ack = False
+                return False
             self.stop_ack = bool(self.c.servoStop())
         except Exception:
             self.stop_ack = False
@@ -179,13 +247,20 @@ class UR5Backend:
         done = []
         if not self._stopped and self.c is not None:
             done.append(f"servoStop={self.stop_motion()}")
-        for what, fn in (("stopScript", lambda: self.c.stopScript()),
+        connected = False
+        try:
+            connected = self.c is not None and self.c.isConnected()
+        except Exception:
+            pass
+        if self.c is not None and not connected:
+            done.append("stopScript skipped (control interface not connected)")
+        for what, fn in (("stopScript", lambda: self.c.stopScript() if connected else None),
                          ("control.disconnect", lambda: self.c.disconnect()),
                          ("io.disconnect", lambda: self.io.disconnect()),
                          ("receive.disconnect", lambda: self.r.disconnect())):
             obj = {"stopScript": self.c, "control.disconnect": self.c, "io.disconnect": self.io,
                    "receive.disconnect": self.r}[what]
-            if obj is None:
+            if obj is None or (what == "stopScript" and not connected):
                 continue
             try:
                 res = fn()

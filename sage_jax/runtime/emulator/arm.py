@@ -71,7 +71,7 @@ class KinematicArm:
 
     def advance(self, dt: float) -> None:
         new_pose = pose_math.step_toward(self._pose, self._target, self.max_linear_speed * dt, self.max_angular_speed * dt)
-        if pose_math.distance(new_pose, self._pose) == (0.0, 0.0):
+        if np.array_equal(new_pose, self._pose):
             self._qd = np.zeros(6)
             return
         q, ok = self.kinematics.ik(new_pose, self._q)

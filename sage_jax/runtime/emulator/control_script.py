@@ -287,5 +287,7 @@ class ControlScript:
 
 
 def _int_setting(text: str, name: str) -> int:
-    m = re.search(rf"{name}\s*=\s*(\d+)", text)
+    """ur_rtde 1.6.5 injects the register offset as ``global name = # comment\n<value>...``
+    (the value lands at the start of the next line); older scripts have ``name = <value>``."""
+    m = re.search(rf"global {name}\s*=\s*(\d+)", text) or re.search(rf"global {name}\s*=[^\n]*\n(\d+)", text)
     return int(m.group(1)) if m else 0

@@ -1,4 +1,4 @@
-"""EmulatedController: dashboard (29999), script port (30003) and RTDE (30004) servers around a
+"""ControllerCore: dashboard (29999), script port (30003) and RTDE (30004) servers around a
 controller model (runtime/safety state, registers, control script, digital outputs) whose physics
 thread advances the arm once per controller period (8 ms CB3, 2 ms e-Series)."""
 
@@ -13,6 +13,7 @@ from typing import Callable
 import numpy as np
 
 from sage_jax.runtime.emulator import control_script as cs
+from sage_jax.runtime.emulator import dashboard_commands
 from sage_jax.runtime.emulator import pose_math
 from sage_jax.runtime.emulator import states as st
 from sage_jax.runtime.emulator.arm import KinematicArm
@@ -56,10 +57,13 @@ def default_joints_within_limits(q) -> bool:
     return a.shape == (6,) and bool(np.all(np.isfinite(a))) and bool(np.all(np.abs(a) <= 2 * np.pi + 1e-6))
 
 
-class EmulatedController:
-    """An emulated UR controller that the unmodified ur_rtde client can drive.
+class ControllerCore:
+    """The emulated controller, running as threads in *this* process.
 
-    Use as a context manager or call ``start()``/``stop()``. See the package docstring for the API.
+    ur_rtde's Python bindings hold the GIL in blocking calls (the constructors at least), so a
+    ur_rtde client must not run in the same process as a ControllerCore: use
+    ``EmulatedController`` (which runs the core in a child process) from tests that also use
+    ur_rtde, and ControllerCore directly only when the client lives in another process.
     """
 
     def __init__(
@@ -75,13 +79,15 @@ class EmulatedController:
         pose_within_limits: Callable | None = None,
         joints_within_limits: Callable | None = None,
         custom_program_s: float = 0.05,
-        kinematics: Kinematics | None = None,
+        kinematics: Kinematics | str | None = None,
         ports: tuple[int, int, int] = (DASHBOARD_PORT, SCRIPT_PORT, RTDE_PORT),
     ):
         self.host = host
         self.version = parse_version(version)
         self.frequency = 125.0 if self.version[0] <= 3 else 500.0
         self.period = 1.0 / self.frequency
+        if isinstance(kinematics, str):
+            kinematics = load_kinematics(kinematics)
         self.kinematics = kinematics or getattr(arm, "kinematics", None) or load_kinematics()
         self.arm = arm if arm is not None else KinematicArm(kinematics=self.kinematics)
         self.events = EventLog()
@@ -120,6 +126,8 @@ class EmulatedController:
         self._prev_pose = self._target_pose.copy()
         self._time = 0.0
         self._ticks = 0
+        self.arm_error: str | None = None
+        self._last_snapshot = self._snapshot()
         self.overruns = 0
         self._cmd_register = "input_int_register_0"
 
@@ -132,7 +140,7 @@ class EmulatedController:
 
     # ------------------------------------------------------------------------------------
     # lifecycle
-    def start(self) -> "EmulatedController":
+    def start(self) -> "ControllerCore":
         if self._started:
             return self
         servers = []
@@ -162,7 +170,7 @@ class EmulatedController:
         self._started = False
         self.events.add("controller_stopped")
 
-    def __enter__(self) -> "EmulatedController":
+    def __enter__(self) -> "ControllerCore":
         return self.start()
 
     def __exit__(self, *exc) -> None:
@@ -176,10 +184,14 @@ class EmulatedController:
             next_t += self.period
             try:
                 self._tick(time.monotonic())
-            except Exception:
-                log.exception("emulated UR controller: physics tick failed; stopping the program")
+            except Exception as e:
                 with self._lock:
-                    self._stop_program("internal error in the emulator (see log)")
+                    if self.arm_error is None:  # report once; the arm is not stepped any more
+                        log.exception("emulated UR controller: the physics tick failed; the program is stopped and the arm frozen")
+                        self.arm_error = f"{type(e).__name__}: {e}"
+                        self.events.add("arm_error", message=self.arm_error)
+                    self._stop_program("arm/physics error (see log)")
+                    self._rtde.publish(self._snapshot_safe(), time.monotonic())
             delay = next_t - time.monotonic()
             if delay > 0:
                 time.sleep(delay)
@@ -204,9 +216,26 @@ class EmulatedController:
                 if now - self._last_kick.get(reg, 0.0) > 1.0 / freq:
                     self.events.add("watchdog_fired", frequency=freq)
                     self._stop_program("RTDE watchdog")
-            self.arm.advance(self.period)
-            snap = self._snapshot()
+            if self.arm_error is None:
+                self.arm.advance(self.period)
+            snap = self._snapshot_safe()
         self._rtde.publish(snap, now)
+
+    def _snapshot_safe(self) -> dict:
+        if self.arm_error is None:
+            try:
+                self._last_snapshot = self._snapshot()
+            except Exception as e:
+                self.arm_error = f"{type(e).__name__}: {e}"
+                self.events.add("arm_error", message=self.arm_error)
+                log.exception("emulated UR controller: reading the arm failed; the arm is frozen")
+        snap = dict(self._last_snapshot)
+        snap.update(timestamp=self._time, runtime_state=self.runtime_state, safety_status_bits=self.safety_status_bits,
+                    safety_mode=self.safety_mode, safety_status=self.safety_mode, robot_mode=self.robot_mode,
+                    robot_status_bits=(1 if self.robot_mode >= st.ROBOT_MODE_POWER_ON else 0) | (2 if self.runtime_state == st.RUNTIME_PLAYING else 0),
+                    actual_digital_output_bits=self.digital_output_bits & 0xFF, control_step=self._ticks,
+                    _ii=tuple(self.in_int), _id=tuple(self.in_dbl), _oi=tuple(self.out_int), _od=tuple(self.out_dbl))
+        return snap
 
     def _snapshot(self) -> dict:
         pose = np.asarray(self.arm.tcp_pose(), dtype=float)
@@ -263,6 +292,8 @@ class EmulatedController:
         if not pose_math.is_finite_pose(pose):
             self.script_error(f"{source}: target pose is not finite {pose.tolist()}")
             return False
+        if self.arm_error is not None:
+            return False
         try:
             self.arm.set_servo_target(pose)
         except Exception as e:
@@ -272,6 +303,8 @@ class EmulatedController:
         return True
 
     def arm_stop(self) -> None:
+        if self.arm_error is not None:
+            return
         self.arm.stop()
         self._target_pose = np.asarray(self.arm.tcp_pose(), dtype=float)
 
@@ -402,123 +435,9 @@ class EmulatedController:
     # ------------------------------------------------------------------------------------
     # dashboard
     def dashboard_command(self, line: str) -> tuple[str, bool]:
-        reply, close = self._dashboard_reply(line)
+        reply, close = dashboard_commands.reply(self, line)
         self.events.add("dashboard", line=line, reply=reply)
         return reply, close
-
-    def _polyscope_version(self) -> str:
-        major, minor, bugfix, build = self.version
-        return f"URSoftware {major}.{minor}.{bugfix}.{build} (Jan 01 2024)"
-
-    def _dashboard_reply(self, line: str) -> tuple[str, bool]:
-        cmd = line.strip()
-        low = cmd.lower()
-        with self._lock:
-            prog = self.program_name or "<unnamed>"
-            if low == "polyscopeversion":
-                return self._polyscope_version(), False
-            if low == "version":
-                return f"Version information: {'.'.join(map(str, self.version))}", False
-            if low == "get serial number":
-                return self.serial_number, False
-            if low == "get robot model":
-                return self.robot_model, False
-            if low == "is in remote control":
-                return ("true" if self.remote_control else "false"), False
-            if low == "robotmode":
-                return f"Robotmode: {st.ROBOT_MODE_NAMES.get(self.robot_mode, 'UNKNOWN')}", False
-            if low == "safetymode":
-                return f"Safetymode: {st.SAFETY_MODE_NAMES.get(self.safety_mode, 'UNDEFINED_SAFETY_MODE')}", False
-            if low == "safetystatus":
-                return f"Safetystatus: {st.SAFETY_MODE_NAMES.get(self.safety_mode, 'UNDEFINED_SAFETY_MODE')}", False
-            if low == "programstate":
-                return f"{st.RUNTIME_NAMES.get(self.runtime_state, 'STOPPED')} {prog}", False
-            if low == "running":
-                return f"Program running: {'true' if self.runtime_state == st.RUNTIME_PLAYING else 'false'}", False
-            if low == "get loaded program":
-                return (f"Loaded program: {prog}" if self.program_name else "No program loaded"), False
-            if low.startswith("load "):
-                self.program_name = cmd[5:].strip()
-                return f"Loading program: {self.program_name}", False
-            if low == "isprogramsaved":
-                return f"true {prog}", False
-            if low == "play":
-                if self._cannot_run_reason():
-                    return "Failed to execute: play", False
-                if self.runtime_state == st.RUNTIME_PAUSED and self.program is not None:
-                    self.runtime_state = st.RUNTIME_PLAYING
-                    self.events.add("program_resumed", name=self.program_name)
-                    return "Starting program", False
-                if self.runtime_state == st.RUNTIME_STOPPED and self.control_script_text is not None:
-                    text = self.control_script_text
-                else:
-                    return ("Starting program" if self.runtime_state == st.RUNTIME_PLAYING else "Failed to execute: play"), False
-            elif low == "stop":
-                self._stop_program("dashboard stop")
-                return "Stopped", False
-            elif low == "pause":
-                if self.runtime_state == st.RUNTIME_PLAYING:
-                    self.runtime_state = st.RUNTIME_PAUSED
-                    if self.program is not None:
-                        self.program.halt_motion()
-                    self.arm_stop()
-                    return "Pausing program", False
-                return "Failed to execute: pause", False
-            elif low == "power on":
-                if self.safety_status_bits & (st.BIT_EMERGENCY_STOPPED | st.BIT_ROBOT_EMERGENCY_STOPPED):
-                    return "Failed to execute: power on (emergency stop active)", False
-                if self.robot_mode < st.ROBOT_MODE_IDLE:
-                    self.robot_mode = st.ROBOT_MODE_IDLE
-                return "Powering on", False
-            elif low == "power off":
-                self._stop_program("power off")
-                self.robot_mode = st.ROBOT_MODE_POWER_OFF
-                return "Powering off", False
-            elif low == "brake release":
-                if self.robot_mode >= st.ROBOT_MODE_IDLE:
-                    self.robot_mode = st.ROBOT_MODE_RUNNING
-                return "Brake releasing", False
-            elif low == "unlock protective stop":
-                if self._protective_since is not None and time.monotonic() - self._protective_since < self.unlock_delay_s:
-                    return (
-                        "Cannot unlock protective stop until 5s after occurrence. "
-                        "Always inspect cause of protective stop before unlocking"
-                    ), False
-                self._clear_protective_stop()
-                return "Protective stop releasing", False
-            elif low == "close safety popup":
-                return "closing safety popup", False
-            elif low == "restart safety":
-                if not self.safety_status_bits & (st.BIT_EMERGENCY_STOPPED | st.BIT_ROBOT_EMERGENCY_STOPPED):
-                    self._clear_protective_stop()
-                    self._stop_program("restart safety")
-                    self.robot_mode = st.ROBOT_MODE_POWER_OFF
-                return "Restarting safety", False
-            elif low == "close popup":
-                return "closing popup", False
-            elif low.startswith("popup "):
-                return "showing popup", False
-            elif low.startswith("addtolog "):
-                return "Added log message", False
-            elif low.startswith("setuserrole "):
-                return f"Setting user role: {cmd[12:].strip()}", False
-            elif low == "getuserrole":
-                return "PROGRAMMER", False
-            elif low == "get operational mode":
-                return "NONE", False
-            elif low.startswith("set operational mode "):
-                return f"Operational mode '{cmd[21:].strip()}' is set", False
-            elif low == "clear operational mode":
-                return "No longer controlling the operational mode. Current operational mode: 'NONE'.", False
-            elif low == "shutdown":
-                return "Shutting down", False
-            elif low == "quit":
-                return "Disconnected", True
-            else:
-                return f"could not understand: '{cmd}'", False
-        # "play" of a stopped control program: start it again outside the dashboard branch
-        self.on_program("rtde_control", text)
-        return "Starting program", False
 
     def _clear_protective_stop(self) -> None:
         if self.safety_status_bits & st.BIT_PROTECTIVE_STOPPED:
@@ -554,9 +473,14 @@ class EmulatedController:
                 self.robot_mode = st.ROBOT_MODE_RUNNING
             self.events.add("emergency_stop_released")
 
-    def drop_connections(self, refuse_reconnect: bool = True, dashboard: bool = False) -> int:
-        """Close every RTDE connection (the client's isConnected() turns False). With
-        refuse_reconnect, new RTDE connections are refused until ``allow_connections()``.
+    def drop_connections(self, refuse_reconnect: bool = True, dashboard: bool = True) -> int:
+        """Network loss: close every RTDE (and, with dashboard, dashboard) connection; with
+        refuse_reconnect, new connections are refused until ``allow_connections()``, so the
+        client's reconnect fails and ``isConnected()`` turns False on both interfaces.
+
+        dashboard=False (RTDE only) is a partial failure that ur_rtde 1.6.5 handles badly: its
+        control interface reconnects to the dashboard, keeps ``isConnected()`` True, and a later
+        write can abort the client process from a C++ thread ("write: Broken pipe").
         Returns the number of connections closed."""
         n = self._rtde.drop(refuse_reconnect)
         if dashboard:
@@ -592,7 +516,7 @@ class EmulatedController:
 
     @property
     def recipes(self) -> list[dict]:
-        """Every RTDE recipe setup seen: connection number, kind, id, names, types."""
+        """Every RTDE recipe setup seen: connection number, direction ("output"|"input"), id, names, types."""
         return list(self._rtde.recipe_log)
 
     @property
@@ -602,6 +526,30 @@ class EmulatedController:
     @property
     def controller_time(self) -> float:
         return self._time
+
+    def state(self) -> dict:
+        """A JSON-friendly summary of the controller state."""
+        with self._lock:
+            return {
+                "runtime_state": self.runtime_state,
+                "robot_mode": self.robot_mode,
+                "safety_mode": self.safety_mode,
+                "safety_status_bits": self.safety_status_bits,
+                "program_running": self.runtime_state == st.RUNTIME_PLAYING,
+                "program_name": self.program_name,
+                "protective_stopped": self.is_protective_stopped(),
+                "emergency_stopped": self.is_emergency_stopped(),
+                "digital_output_bits": self.digital_output_bits,
+                "tcp_pose": list(self._last_snapshot["actual_TCP_pose"]),  # as last streamed
+                "target_pose": self._target_pose.tolist(),
+                "joint_positions": list(self._last_snapshot["actual_q"]),
+                "arm_error": self.arm_error,
+                "controller_time": self._time,
+                "ticks": self._ticks,
+                "overruns": self.overruns,
+                "rtde_connections": len(self._rtde.connections),
+                "watchdog_frequency": self._watchdog[0] if self._watchdog else None,
+            }
 
     def wait_until(self, predicate: Callable[[], bool], timeout: float, poll: float = 0.005) -> bool:
         deadline = time.monotonic() + timeout

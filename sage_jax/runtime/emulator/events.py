@@ -19,21 +19,30 @@ class Event:
 
 
 class EventLog:
-    """Thread-safe, bounded log. Kinds used by the emulator:
+    """Thread-safe log bounded to ``maxlen`` events (oldest dropped: ~200 s of 500 Hz servoL).
+    Kinds used by the emulator (``data`` keys in parentheses):
 
-    commands received on RTDE (logged when the data package arrives): ``servoL`` (pose, time,
-    lookahead, gain), ``servoJ`` (q), ``speedL``/``speedJ`` (xd), ``servoStop``/``speedStop``/
-    ``stopL``/``stopJ`` (a), ``moveL``/``moveJ`` (pose or q, speed, acceleration, asynchronous),
-    ``stopScript``, ``setWatchdog`` (frequency), ``isPoseWithinSafetyLimits`` (pose),
-    ``isJointsWithinSafetyLimits`` (q), ``triggerProtectiveStop``, ``cmd`` (id, other commands);
-    controller state: ``program_started`` (name), ``program_stopped`` (reason), ``script_uploaded``
-    (name, bytes, marker), ``script_command`` (text), ``protective_stop`` (source),
-    ``emergency_stop``, ``emergency_stop_released``, ``watchdog_fired``, ``script_error`` (message),
-    ``move_done``; I/O: ``digital_out`` (index, level); connections: ``rtde_connect``,
-    ``rtde_disconnect``, ``connections_dropped``, ``dashboard`` (line, reply).
+    * commands received over RTDE, logged when the data package arrives (``t`` = arrival), named
+      after the ur_rtde method: ``servoL`` (pose, time, lookahead_time, gain), ``servoJ`` (q, …),
+      ``speedL``/``speedJ`` (xd, acceleration, time), ``servoStop``/``speedStop``/``stopL``/``stopJ``
+      (a), ``moveL``/``moveJ``/``moveJ_IK``/``moveL_FK`` (pose or q, speed, acceleration,
+      asynchronous), ``setWatchdog`` (frequency), ``isPoseWithinSafetyLimits`` (pose),
+      ``isJointsWithinSafetyLimits`` (q), ``triggerProtectiveStop``, ``stopScript``, other named
+      commands with no data (``setPayload``, ``getForwardKinematics``, …), ``cmd`` (id) for ids
+      without a name. Watchdog kicks and "clear" (command 0) are not logged.
+    * controller: ``controller_started``, ``controller_stopped``, ``script_uploaded`` (name, bytes,
+      marker), ``script_command`` (text), ``program_started`` (name), ``program_stopped`` (name,
+      reason), ``program_resumed``, ``move_done`` (asynchronous), ``protective_stop`` (source:
+      "injected" | "triggerProtectiveStop"), ``protective_stop_released``, ``emergency_stop``,
+      ``emergency_stop_released``, ``watchdog_fired`` (frequency), ``script_error`` (message, e.g. a
+      NaN servoL target: the program stops as on a real controller), ``arm_error`` (message).
+    * I/O: ``digital_out`` (index 0-7 standard / 8-15 configurable / 16-17 tool, level).
+    * connections: ``rtde_connect``/``rtde_disconnect``/``rtde_start`` (connection),
+      ``rtde_recipe`` (connection, direction, id, names, types), ``connections_dropped`` (count,
+      refuse_reconnect, dashboard), ``dashboard`` (line, reply).
     """
 
-    def __init__(self, maxlen: int = 500_000):
+    def __init__(self, maxlen: int = 100_000):
         self._events: collections.deque[Event] = collections.deque(maxlen=maxlen)
         self._cond = threading.Condition()
 

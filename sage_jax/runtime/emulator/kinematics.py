@@ -24,6 +24,9 @@ UR5_D = (0.089159, 0.0, 0.0, 0.10915, 0.09465, 0.0823)
 UR5_A = (0.0, -0.425, -0.39225, 0.0, 0.0, 0.0)
 UR5_ALPHA = (math.pi / 2, 0.0, 0.0, math.pi / 2, -math.pi / 2, 0.0)
 
+# Iterations per call of the simulator's iterative IK (when it takes ``iters``).
+IK_ITERATIONS = 2
+
 # A comfortable, non-singular start configuration (elbow up, tool pointing down).
 HOME_Q = np.array([0.0, -1.9, 1.9, -1.57, -1.57, 0.0])
 
@@ -78,7 +81,7 @@ def builtin_ik(pose, q_near, fk: Callable | None = None, iterations: int = 20, d
                 dq[j] += 1e-6
                 jac[:, j] = _pose_error(now, fk(dq)) / 1e-6
         err = _pose_error(now, pose)
-        if np.linalg.norm(err[:3]) < 1e-7 and np.linalg.norm(err[3:]) < 1e-6:
+        if np.linalg.norm(err[:3]) < 1e-6 and np.linalg.norm(err[3:]) < 1e-5:
             return q, True
         q = q + jac.T @ np.linalg.solve(jac @ jac.T + damping * np.eye(6), err)
     now = builtin_fk(q) if fk is None else fk(q)
@@ -111,14 +114,24 @@ class Kinematics:
         return builtin_ik(pose, q_near, fk=None if self.source == "builtin" else self.fk)
 
 
-def load_kinematics() -> Kinematics:
-    """The simulator's UR5 kinematics if importable (with fk/ik-like functions), else built-in."""
+def builtin() -> Kinematics:
+    """The built-in DH model (flange as TCP); about half the CPU of the simulator's IK per tick."""
+    return Kinematics(builtin_fk, None, "builtin")
+
+
+def load_kinematics(which: str = "auto") -> Kinematics:
+    """which="auto": the simulator's UR5 kinematics if importable (with fk/ik-like functions),
+    else built-in; "builtin": always the built-in model."""
+    if which == "builtin":
+        return builtin()
+    if which != "auto":
+        raise ValueError(f"kinematics must be 'auto' or 'builtin', got {which!r}")
     try:
         mod = importlib.import_module("sage_jax.sim.ur5_kinematics")
     except Exception:  # module not written yet, or its package failed to import
         return Kinematics(builtin_fk, None, "builtin")
-    fk = next((getattr(mod, n) for n in ("forward_kinematics", "fk", "ur5_fk", "tcp_pose") if callable(getattr(mod, n, None))), None)
-    ik = next((getattr(mod, n) for n in ("inverse_kinematics_nearest", "ik_nearest", "inverse_kinematics", "ik", "ur5_ik") if callable(getattr(mod, n, None))), None)
+    fk = next((getattr(mod, n) for n in ("forward_pose", "forward_kinematics", "fk", "ur5_fk") if callable(getattr(mod, n, None))), None)
+    ik = next((getattr(mod, n) for n in ("inverse_pose", "inverse_kinematics_nearest", "ik_nearest", "inverse_kinematics", "ik", "ur5_ik") if callable(getattr(mod, n, None))), None)
     if fk is None:
         return Kinematics(builtin_fk, None, "builtin")
 
@@ -128,10 +141,13 @@ def load_kinematics() -> Kinematics:
 
     def ik_near(pose, q_near):
         # Accept ik(pose, q_near) returning q, (q, ok) or an array of solutions (nearest picked).
-        try:
-            res = ik(pose, q_near)
+        try:  # few iterations: the arm moves a few mm per tick from the previous solution
+            res = ik(pose, q_near, iters=IK_ITERATIONS)
         except TypeError:
-            res = ik(pose)
+            try:
+                res = ik(pose, q_near)
+            except TypeError:
+                res = ik(pose)
         arr = np.asarray(res[0] if isinstance(res, tuple) else res, dtype=float)
         ok = bool(res[1]) if isinstance(res, tuple) and len(res) > 1 else True
         if arr.ndim == 2:

@@ -14,7 +14,6 @@ import re
 import socket
 import struct
 import threading
-import time
 
 from sage_jax.runtime.emulator import rtde_protocol as rp
 from sage_jax.runtime.emulator.tcp import TcpListener, recv_exact
@@ -64,10 +63,24 @@ class RTDEConnection:
         self.protocol_version = 2
         self.owned: set[str] = set()
         self.alive = True
+        self.skipped = 0  # output packages not sent because the client was not reading
 
     def send(self, data: bytes) -> None:
         with self.send_lock:
             self.sock.sendall(data)
+
+    def send_nowait(self, data: bytes) -> bool:
+        """Send unless the client's receive window is full (then skip the package, as a
+        controller short of resources does); never blocks the physics thread for long."""
+        with self.send_lock:
+            try:
+                n = self.sock.send(data, socket.MSG_DONTWAIT)
+            except (BlockingIOError, InterruptedError):
+                self.skipped += 1
+                return False
+            if n < len(data):  # rare partial write: finish it to keep the framing
+                self.sock.sendall(data[n:])
+            return True
 
 
 class RTDEServer:
@@ -117,7 +130,7 @@ class RTDEServer:
                     continue
                 out.next_due = out.next_due + out.period if out.next_due > now - out.period else now + out.period
                 try:
-                    conn.send(out.recipe.pack([g(snapshot) for g in out.getters]))
+                    conn.send_nowait(out.recipe.pack([g(snapshot) for g in out.getters]))
                 except (OSError, struct.error) as e:
                     if isinstance(e, struct.error):
                         log.error("emulated UR controller: cannot pack recipe %s: %s", out.recipe.names, e)
@@ -223,7 +236,7 @@ class RTDEServer:
             self._ctrl.on_rtde_event("rtde_unknown_package", connection=conn.number, type=ptype)
 
     def _log_recipe(self, conn: RTDEConnection, kind: str, rid: int, names, types, **extra) -> None:
-        entry = {"connection": conn.number, "kind": kind, "id": rid, "names": list(names), "types": list(types), **extra}
+        entry = {"connection": conn.number, "direction": kind, "id": rid, "names": list(names), "types": list(types), **extra}
         with self._lock:
             self.recipe_log.append(entry)
         self._ctrl.on_rtde_event("rtde_recipe", **entry)

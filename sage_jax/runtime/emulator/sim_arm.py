@@ -87,3 +87,17 @@ class SimTaskArm:
     def observe(self) -> dict:
         with self.lock:
             return self.env.observe()
+
+
+def make_task_arm(task: str, gripper_output: int = 0, **kwargs) -> SimTaskArm:
+    """``SimTaskArm`` over ``sage_jax.sim.make_env(task)``; clear errors if the simulator is missing."""
+    try:
+        from sage_jax.sim import make_env  # the simulator package owns MuJoCo
+    except ImportError as e:
+        raise RuntimeError(
+            f"emulated UR controller: --task {task!r} needs sage_jax.sim.make_env, which is not available ({e})"
+        ) from e
+    env = make_env(task)
+    if hasattr(env, "reset"):
+        env.reset()
+    return SimTaskArm(env, gripper_output=gripper_output, **kwargs)

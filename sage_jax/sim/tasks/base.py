@@ -103,14 +103,18 @@ class Task:
 
 
 def sample_positions(rng: np.random.Generator, n: int, min_dist: float, x_range=X_RANGE, y_range=Y_RANGE,
-                     avoid: Sequence[tuple[np.ndarray, float]] = (), tries: int = 2000) -> np.ndarray:
-    """n xy positions at least ``min_dist`` apart (and clear of each (centre, radius) in avoid)."""
-    out: list[np.ndarray] = []
-    for _ in range(tries):
-        p = np.array([rng.uniform(*x_range), rng.uniform(*y_range)])
-        if all(np.linalg.norm(p - q) >= min_dist for q in out) and all(
-                np.linalg.norm(p - c) >= r for c, r in avoid):
-            out.append(p)
-            if len(out) == n:
-                return np.stack(out)
+                     avoid: Sequence[tuple[np.ndarray, float]] = (), tries: int = 300, restarts: int = 200) -> np.ndarray:
+    """n xy positions at least ``min_dist`` apart (and clear of each (centre, radius) in avoid).
+
+    Sequential rejection sampling, restarted from scratch when a layout gets stuck.
+    """
+    for _ in range(restarts):
+        out: list[np.ndarray] = []
+        for _ in range(tries):
+            p = np.array([rng.uniform(*x_range), rng.uniform(*y_range)])
+            if all(np.linalg.norm(p - q) >= min_dist for q in out) and all(
+                    np.linalg.norm(p - c) >= r for c, r in avoid):
+                out.append(p)
+                if len(out) == n:
+                    return np.stack(out)
     raise RuntimeError(f"could not place {n} objects {min_dist} m apart in x {x_range}, y {y_range}")

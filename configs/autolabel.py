@@ -1,0 +1,63 @@
+"""Models of the labeling pipeline (DESIGN §4): the auto-label model, or with ``:encoder``
+the core-set feature encoder; ``:tiny`` shrinks either for tests and laptops.
+
+    python -m sage_jax.label train --config configs/autolabel.py --dataset data/ws --workdir runs/autolabel
+    python -m sage_jax.label select --dataset data/ws --budget 20 --encoder_workdir runs/coreset_encoder \
+        --encoder_config configs/autolabel.py:encoder
+
+* auto-label model: the state transition network alone (``model.use_diffusion=False``) trained on the
+  manually labeled episodes with soft labels, δ = ``data.soft_label_delta_s`` (1 s ≈ the paper's best
+  60 frames at 60 fps; 0 = hard labels), and the KL loss.
+* encoder: the Diffusion Policy baseline (``model.use_state=False``, diffusion loss only, no stage),
+  trained on every episode; its frame features drive core-set selection.
+The roles' fixed fields (use_state/use_diffusion, episodes, label_sources, val_fraction) are pinned by
+`sage_jax.labeling.autolabel` whatever the config says.
+"""
+
+from sage_jax.config_base import default_config, parse_arg
+
+
+def get_config(arg=None):
+    a = parse_arg(arg, tiny=False, encoder=False, delta=1.0, steps=0)
+    c = default_config()
+    c.data.val_fraction = 0.0
+    c.train.eval_episodes = 0
+    c.train.tensorboard = False
+    if a.encoder:
+        c.model.use_state = False
+        c.train.steps = 3000
+        c.train.batch_size = 64
+    else:
+        c.model.use_diffusion = False
+        c.data.episodes = "labeled"
+        c.data.label_sources = "manual"
+        c.data.soft_label_delta_s = float(a.delta)
+        c.data.window = 16
+        c.train.steps = 3000
+        c.train.batch_size = 32
+        c.train.lr = 3e-4
+        c.train.warmup_steps = 200
+    c.train.checkpoint_every = 1000
+    if a.tiny:
+        c.data.window = 6 if not a.encoder else c.data.window
+        c.data.crop = 28
+        c.model.vision.widths = (16, 32)
+        c.model.vision.blocks = (1, 1)
+        c.model.vision.stem_kernel = 3
+        c.model.vision.stem_stride = 1
+        c.model.vision.stem_pool = False
+        c.model.vision.num_keypoints = 16
+        c.model.vision.feature_dim = 32
+        c.model.state.hidden_dim = 64
+        c.model.unet.down_dims = (32, 64, 128)
+        c.model.unet.step_embed_dim = 32
+        c.train.batch_size = 16
+        c.train.steps = 60
+        c.train.lr = 1e-3
+        c.train.warmup_steps = 10
+        c.train.log_every = 20
+        c.train.checkpoint_every = 1000
+        c.train.prefetch = 1
+    if a.steps:
+        c.train.steps = int(a.steps)
+    return c

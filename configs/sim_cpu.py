@@ -1,0 +1,57 @@
+"""SAGE on a simulated task, sized for a 2-core CPU (a run fits in well under 45 minutes).
+
+    python -m sage_jax.collect --task push_buttons --episodes 150 --image_size 64 --out data/push_buttons
+    python -m sage_jax.train --config configs/sim_cpu.py --workdir runs/push_buttons_sage \
+        --config.dataset=data/push_buttons
+    # the Diffusion Policy baseline is the same run with the stage branch off:
+    python -m sage_jax.train --config configs/sim_cpu.py --workdir runs/push_buttons_dp \
+        --config.dataset=data/push_buttons --config.model.use_state=False
+
+`get_config("quick")` is the README quick start's few-minute variant; `get_config("tiny")` is for tests.
+The GPU-sized twin is configs/sim_gpu.py.
+"""
+
+from sage_jax.config_base import default_config, parse_arg
+
+
+def get_config(arg=None):
+    args = parse_arg(arg, quick=False, tiny=False)
+    c = default_config()
+    c.data.window = 4
+    c.data.crop = 56  # of 64 x 64 images
+    c.model.vision.widths = (16, 32, 64, 128)
+    c.model.vision.blocks = (1, 1, 1, 1)
+    c.model.vision.stem_kernel = 3
+    c.model.vision.stem_stride = 2
+    c.model.vision.stem_pool = False
+    c.model.vision.num_keypoints = 32
+    c.model.vision.feature_dim = 64
+    c.model.unet.down_dims = (64, 128, 256)
+    c.model.unet.step_embed_dim = 64
+    c.train.batch_size = 32
+    c.train.steps = 6000
+    c.train.lr = 3e-4
+    c.train.warmup_steps = 300
+    c.train.log_every = 100
+    c.train.checkpoint_every = 500
+    if args.quick:
+        c.train.steps = 1500
+        c.train.checkpoint_every = 500
+        c.train.eval_episodes = 4
+    if args.tiny:
+        c.data.crop = 28
+        c.model.vision.widths = (8, 16)
+        c.model.vision.blocks = (1, 1)
+        c.model.vision.num_keypoints = 8
+        c.model.vision.feature_dim = 16
+        c.model.state.hidden_dim = 32
+        c.model.unet.down_dims = (16, 32, 64)
+        c.model.unet.step_embed_dim = 16
+        c.train.batch_size = 8
+        c.train.steps = 20
+        c.train.warmup_steps = 5
+        c.train.log_every = 10
+        c.train.checkpoint_every = 10
+        c.train.tensorboard = False
+        c.train.eval_episodes = 1
+    return c

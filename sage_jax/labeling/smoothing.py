@@ -1,0 +1,112 @@
+"""Offline smoothing of auto labels: labeling may use the future, the policy may not.
+
+The online recurrence gives ŝ_t from frames ≤ t. Offline, the whole episode is known,
+so an HMM pass over it can fix frames that only later evidence disambiguates. The
+per-frame probabilities ŝ_t serve as scaled emission likelihoods; the stage prior is
+a transition matrix in which stages only advance (``left_to_right``: k → k or k+1, the
+last stage absorbing) or follow the task's known cycle (``cycle``: k → k or (k+1) mod K).
+
+    forward_backward(probs, A, π) -> posterior marginals [T, K]
+    viterbi(probs, A, π)          -> the most probable stage sequence [T]
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+PRIORS = ("left_to_right", "cycle")
+METHODS = ("none", "forward_backward", "viterbi")
+
+
+def transition_matrix(num_stages: int, prior: str = "left_to_right", switch_prob: float = 0.05) -> np.ndarray:
+    """A[i, j] = P(s_t = j | s_{t-1} = i) of the stage prior."""
+    if prior not in PRIORS:
+        raise ValueError(f"stage prior {prior!r}: expected one of {PRIORS}")
+    if not 0.0 < switch_prob < 1.0:
+        raise ValueError(f"switch_prob must lie in (0, 1), got {switch_prob}")
+    k = num_stages
+    a = np.zeros((k, k))
+    for i in range(k):
+        nxt = i + 1 if i + 1 < k else (0 if prior == "cycle" else None)
+        if nxt is None or nxt == i:
+            a[i, i] = 1.0
+        else:
+            a[i, i], a[i, nxt] = 1.0 - switch_prob, switch_prob
+    return a
+
+
+def _log(x, floor=1e-6):
+    return np.log(np.maximum(np.asarray(x, np.float64), floor))
+
+
+def _log_support(p):
+    """log p with -inf where p == 0 (impossible transitions stay impossible)."""
+    p = np.asarray(p, np.float64)
+    return np.where(p > 0, np.log(np.where(p > 0, p, 1.0)), -np.inf)
+
+
+def _initial(num_stages: int, initial_stage: int | None) -> np.ndarray:
+    if initial_stage is None:
+        return np.full(num_stages, 1.0 / num_stages)
+    return np.eye(num_stages)[initial_stage]
+
+
+def _logsumexp(x, axis):
+    m = np.max(x, axis=axis, keepdims=True)
+    m = np.where(np.isfinite(m), m, 0.0)
+    with np.errstate(divide="ignore"):  # log 0 = -inf for unreachable stages
+        return np.squeeze(m, axis) + np.log(np.sum(np.exp(x - m), axis=axis))
+
+
+def forward_backward(probs, transition, initial_stage: int | None = 0, floor: float = 1e-6) -> np.ndarray:
+    """Posterior P(s_t | all frames) [T, K] with emissions ∝ ``probs`` [T, K]."""
+    log_e = _log(probs, floor)
+    log_a = _log_support(transition)
+    t_len, k = log_e.shape
+    alpha = np.empty((t_len, k))
+    alpha[0] = _log_support(_initial(k, initial_stage)) + log_e[0]
+    for t in range(1, t_len):
+        alpha[t] = _logsumexp(alpha[t - 1][:, None] + log_a, 0) + log_e[t]
+    beta = np.zeros((t_len, k))
+    for t in range(t_len - 2, -1, -1):
+        beta[t] = _logsumexp(log_a + (log_e[t + 1] + beta[t + 1])[None, :], 1)
+    post = alpha + beta
+    post -= _logsumexp(post, 1)[:, None]
+    return np.exp(post).astype(np.float32)
+
+
+def viterbi(probs, transition, initial_stage: int | None = 0, floor: float = 1e-6) -> np.ndarray:
+    """Most probable stage path [T] (int32) with emissions ∝ ``probs`` [T, K]."""
+    log_e = _log(probs, floor)
+    log_a = _log_support(transition)
+    t_len, k = log_e.shape
+    score = _log_support(_initial(k, initial_stage)) + log_e[0]
+    back = np.zeros((t_len, k), np.int64)
+    for t in range(1, t_len):
+        cand = score[:, None] + log_a  # [from, to]
+        back[t] = np.argmax(cand, 0)
+        score = cand[back[t], np.arange(k)] + log_e[t]
+    path = np.empty(t_len, np.int32)
+    path[-1] = int(np.argmax(score))
+    for t in range(t_len - 1, 0, -1):
+        path[t - 1] = back[t, path[t]]
+    return path
+
+
+def smooth(probs, method: str, prior: str = "left_to_right", switch_prob: float = 0.05,
+           initial_stage: int | None = 0) -> tuple[np.ndarray, np.ndarray]:
+    """(stage [T] int32, confidence [T] float32) from online probs [T, K] with ``method`` in METHODS.
+
+    Confidence is the probability of the chosen stage: the online ŝ_t for ``none``, the posterior
+    marginal for ``forward_backward`` and ``viterbi``.
+    """
+    probs = np.asarray(probs, np.float32)
+    if method not in METHODS:
+        raise ValueError(f"smoothing {method!r}: expected one of {METHODS}")
+    if method == "none":
+        stage = np.argmax(probs, -1).astype(np.int32)
+        return stage, probs[np.arange(len(stage)), stage]
+    a = transition_matrix(probs.shape[1], prior, switch_prob)
+    post = forward_backward(probs, a, initial_stage)
+    stage = viterbi(probs, a, initial_stage) if method == "viterbi" else np.argmax(post, -1).astype(np.int32)
+    return stage, np.clip(post[np.arange(len(stage)), stage], 0.0, 1.0).astype(np.float32)

@@ -1,0 +1,53 @@
+"""Test setup: CPU only, offscreen MuJoCo, shared tiny datasets."""
+
+import os
+
+os.environ.setdefault("JAX_PLATFORMS", "cpu")
+os.environ.setdefault("MUJOCO_GL", "egl")
+os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
+
+import pytest  # noqa: E402
+
+
+@pytest.fixture(scope="session")
+def synthetic_dataset(tmp_path_factory):
+    from sage_jax.data.synthetic import make_synthetic_dataset
+    return make_synthetic_dataset(tmp_path_factory.mktemp("synthetic") / "ds", episodes=24, image_size=32, seed=0)
+
+
+def _train(workdir, dataset, **overrides):
+    import json
+
+    from configs_loader import load_config
+    from sage_jax.training.loop import train_and_evaluate
+    config = load_config("tiny.py")
+    config.dataset = str(dataset.root)
+    for key, value in overrides.items():
+        node = config
+        parts = key.split(".")
+        for p in parts[:-1]:
+            node = node[p]
+        node[parts[-1]] = value
+    train_and_evaluate(config, workdir)
+    from sage_jax.training.checkpoint import Checkpointer
+    ckpt = Checkpointer(workdir / "checkpoints", read_only=True)
+    assets = ckpt.restore_assets(ckpt.latest_step())
+    (workdir / "val_episodes.json").write_text(json.dumps(assets["dataset"]["val_episodes"]))
+    return workdir
+
+
+AMBIGUITY_STEPS = 400
+
+
+@pytest.fixture(scope="session")
+def trained_sage(tmp_path_factory, synthetic_dataset):
+    """A tiny SAGE trained on the synthetic ambiguity data (shared by the tests that need a checkpoint)."""
+    return _train(tmp_path_factory.mktemp("sage"), synthetic_dataset, **{"train.steps": AMBIGUITY_STEPS,
+                                                                        "train.eval_episodes": 0})
+
+
+@pytest.fixture(scope="session")
+def trained_dp(tmp_path_factory, synthetic_dataset):
+    return _train(tmp_path_factory.mktemp("dp"), synthetic_dataset, **{"train.steps": AMBIGUITY_STEPS,
+                                                                      "model.use_state": False,
+                                                                      "train.eval_episodes": 0})

@@ -1,0 +1,92 @@
+"""Diffusion schedule, samplers and guidance against float64 NumPy written from the formulas."""
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from sage_jax.models import diffusion
+
+
+def numpy_cosine_betas(n):
+    f = lambda t: math.cos((t + 0.008) / 1.008 * math.pi / 2) ** 2  # noqa: E731
+    return np.array([min(1 - f((i + 1) / n) / f(i / n), 0.999) for i in range(n)])
+
+
+def test_squaredcos_schedule_matches_formula():
+    s = diffusion.make_schedule(100, "squaredcos_cap_v2")
+    betas = numpy_cosine_betas(100)
+    np.testing.assert_allclose(np.asarray(s.betas), betas, rtol=1e-6)
+    np.testing.assert_allclose(np.asarray(s.alphas_cumprod), np.cumprod(1 - betas), rtol=1e-5)
+    assert float(s.betas[-1]) == pytest.approx(0.999)  # the cap binds at the last step
+    assert np.all(np.diff(np.asarray(s.alphas_cumprod)) < 0)
+
+
+def test_add_noise_is_forward_process():
+    s = diffusion.make_schedule(100)
+    x0 = jax.random.normal(jax.random.PRNGKey(0), (3, 16, 7))
+    eps = jax.random.normal(jax.random.PRNGKey(1), (3, 16, 7))
+    t = jnp.array([0, 50, 99])
+    got = np.asarray(diffusion.add_noise(s, x0, eps, t), np.float64)
+    abar = np.cumprod(1 - numpy_cosine_betas(100))[[0, 50, 99]][:, None, None]
+    want = np.sqrt(abar) * np.asarray(x0, np.float64) + np.sqrt(1 - abar) * np.asarray(eps, np.float64)
+    np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-5)
+
+
+@pytest.mark.parametrize("t,t_prev", [(90, 80), (40, 30), (0, -10)])
+def test_ddim_step_matches_float64_numpy(t, t_prev):
+    s = diffusion.make_schedule(100)
+    rng = np.random.default_rng(0)
+    x = rng.normal(size=(2, 16, 7))
+    eps = rng.normal(size=(2, 16, 7))
+    abar = np.cumprod(1 - numpy_cosine_betas(100))
+    a_t = abar[t]
+    a_prev = abar[t_prev] if t_prev >= 0 else 1.0
+    x0 = np.clip((x - np.sqrt(1 - a_t) * eps) / np.sqrt(a_t), -1, 1)
+    want = np.sqrt(a_prev) * x0 + np.sqrt(1 - a_prev) * eps
+    got = diffusion.ddim_step(s, jnp.asarray(x, jnp.float32), jnp.asarray(eps, jnp.float32), t, t_prev)
+    np.testing.assert_allclose(np.asarray(got, np.float64), want, rtol=1e-4, atol=1e-4)
+
+
+def test_ddpm_step_matches_float64_numpy():
+    s = diffusion.make_schedule(100)
+    rng = np.random.default_rng(1)
+    x, eps, z = (rng.normal(size=(2, 16, 7)) for _ in range(3))
+    betas = numpy_cosine_betas(100)
+    abar = np.cumprod(1 - betas)
+    for t in (60, 1):
+        x0 = np.clip((x - np.sqrt(1 - abar[t]) * eps) / np.sqrt(abar[t]), -1, 1)
+        mean = (np.sqrt(abar[t - 1]) * betas[t] / (1 - abar[t])) * x0 + \
+               (np.sqrt(1 - betas[t]) * (1 - abar[t - 1]) / (1 - abar[t])) * x
+        var = betas[t] * (1 - abar[t - 1]) / (1 - abar[t])
+        want = mean + np.sqrt(var) * z
+        got = diffusion.ddpm_step(s, *(jnp.asarray(a, jnp.float32) for a in (x, eps)), t, jnp.asarray(z, jnp.float32))
+        np.testing.assert_allclose(np.asarray(got, np.float64), want, rtol=1e-4, atol=1e-4)
+
+
+def test_ddim_timesteps_and_bad_count():
+    np.testing.assert_array_equal(diffusion.ddim_timesteps(100, 10), [90, 80, 70, 60, 50, 40, 30, 20, 10, 0])
+    with pytest.raises(ValueError, match="inference_steps"):
+        diffusion.ddim_timesteps(100, 0)
+
+
+def test_ddim_sampler_recovers_x0_with_oracle_epsilon():
+    """With the exact ε of a fixed x0, the deterministic DDIM chain lands on x0."""
+    s = diffusion.make_schedule(100)
+    x0 = jnp.clip(jax.random.normal(jax.random.PRNGKey(2), (2, 16, 3)) * 0.3, -1, 1)
+    abar = s.alphas_cumprod
+
+    def eps_fn(x, t):
+        return (x - jnp.sqrt(abar[t]) * x0) / jnp.sqrt(1 - abar[t])
+
+    x_init = jax.random.normal(jax.random.PRNGKey(3), x0.shape)
+    out = diffusion.sample_ddim(s, eps_fn, x_init, 10)
+    np.testing.assert_allclose(np.asarray(out), np.asarray(x0), atol=1e-4)
+
+
+def test_guided_epsilon():
+    em, ee = jnp.array([1.0, 2.0]), jnp.array([0.5, 3.0])
+    np.testing.assert_allclose(diffusion.guided_epsilon(em, ee, 0.0), em)
+    np.testing.assert_allclose(diffusion.guided_epsilon(em, ee, 2.0), [2.0, 0.0])

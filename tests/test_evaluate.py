@@ -1,0 +1,118 @@
+"""sage_jax.evaluate with a fake PolicyLike: tables, timelines, videos, protocols, refusals."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from sage_jax.policy_api import PolicySpec
+from sage_jax.sim import make_env
+from sage_jax.sim.evaluate_lib import SpecMismatch, check_spec, cumulative_success, evaluate
+from sage_jax.sim.fake_policy import ExpertPolicy
+
+
+def test_cumulative_success():
+    assert cumulative_success([3, 1, 0, 2], 3) == [0.75, 0.5, 0.25]
+
+
+def test_evaluate_expert_policy_writes_table_timelines_video(tmp_path):
+    env = make_env("push_buttons", image_size=48)
+    policy = ExpertPolicy(env, spec=env.spec.as_policy_spec(n_action_steps=1))
+    s = evaluate(policy, "push_buttons", trials=2, out=tmp_path, video=True, env=env, log=lambda m: None)
+    assert s["cumulative_success"] == [1.0, 1.0, 1.0] and s["protocol"] == "standard"
+    assert (tmp_path / "timelines" / "trial_000.png").stat().st_size > 1000
+    assert (tmp_path / "videos" / "trial_001.mp4").stat().st_size > 1000
+    md = (tmp_path / "results.md").read_text()
+    assert "| push_buttons | 1.00 | 1.00 | 1.00 |" in md
+    j = json.loads((tmp_path / "results.json").read_text())
+    assert j["trials"] == 2 and j["per_trial"][0]["stage_accuracy"] == 1.0
+
+
+def test_chunks_are_requested_every_n_action_steps(tmp_path):
+    env = make_env("push_buttons", image_size=48)
+    policy = ExpertPolicy(env, spec=env.spec.as_policy_spec(n_action_steps=4))
+    calls = []
+    step = policy.step
+    policy.step = lambda obs, *, sample_chunk, inject_stage=None: (calls.append(sample_chunk),
+                                                                   step(obs, sample_chunk=sample_chunk))[1]
+    s = evaluate(policy, "push_buttons", trials=1, env=env, max_steps=12, log=lambda m: None)
+    assert calls == [True, False, False, False] * 3 and s["per_trial"][0]["steps"] == 12
+
+
+def test_inject_states_and_endless(tmp_path, monkeypatch):
+    from sage_jax.sim.tasks import sort_blocks as sb
+    env = make_env("sort_blocks", image_size=48)
+    policy = ExpertPolicy(env)
+    s = evaluate(policy, "sort_blocks", trials=1, out=tmp_path / "inj", env=env, inject_states="0 1",
+                 log=lambda m: None)
+    assert s["inject"]["segments"] == 2 and s["inject"]["match_rate"] == 1.0  # the expert alternates red, blue
+    assert {i for i in policy.injected} == {0, 1}
+    monkeypatch.setattr(sb, "ENDLESS_GOAL", 3)
+    env = make_env("sort_blocks:endless", image_size=48)
+    s = evaluate(ExpertPolicy(env), "sort_blocks", trials=1, out=tmp_path / "endless", env=env, endless=True,
+                 log=lambda m: None)
+    assert s["endless"]["correct_grasps"] == [3]
+    with pytest.raises(ValueError, match="--endless"):
+        evaluate(ExpertPolicy(env), "push_buttons", trials=1, endless=True)
+    with pytest.raises(ValueError, match="--inject_states"):
+        evaluate(ExpertPolicy(env), "sort_blocks", trials=1, env=env, inject_states="0 7")
+
+
+def test_spec_mismatch_is_refused_with_both_specs():
+    env = make_env("push_buttons", image_size=48)
+    good = env.spec.as_policy_spec()
+    check_spec(good, env.spec)
+    bad = PolicySpec("push_buttons", 10.0, {"camera0": (96, 96, 3)}, 7, 10, good.stage_names, 2, 8, 16)
+    with pytest.raises(SpecMismatch) as e:
+        check_spec(bad, env.spec)
+    msg = str(e.value)
+    assert "action_dim 10 != 7" in msg and bad.describe() in msg and env.spec.describe() in msg
+    with pytest.raises(SpecMismatch, match="fps"):
+        check_spec(PolicySpec("push_buttons", 5.0, {"camera0": (48, 48, 3)}, 7, 7, good.stage_names, 2, 8, 16),
+                   env.spec)
+
+
+def test_unknown_task_lists_valid_names():
+    with pytest.raises(ValueError, match="push_buttons:distracting.*wipe_dish"):
+        evaluate(None, "push_button", trials=1)
+    r = subprocess.run([sys.executable, "-m", "sage_jax.evaluate", "--checkpoint", "/nonexistent",
+                        "--task", "sort_blocks:fancy"], capture_output=True, text=True)
+    assert r.returncode == 2 and "sort_blocks:endless" in r.stderr and "fancy" in r.stderr
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not __import__("os").environ.get("SAGE_JAX_SLOW"),
+                    reason="trains a tiny SAGE (~2-3 min on 2 shared cores); run with SAGE_JAX_SLOW=1")
+def test_trained_tiny_policy_runs_through_evaluate(tmp_path):
+    from pathlib import Path
+
+    from sage_jax.sim.collect_lib import collect
+    collect("push_buttons", 4, tmp_path / "data", workers=1, image_size=32, log=lambda m: None)
+    config = Path(__file__).resolve().parents[1] / "configs" / "tiny.py"
+    subprocess.run([sys.executable, "-m", "sage_jax.train", "--config", str(config), "--workdir", str(tmp_path / "run"),
+                    f"--config.dataset={tmp_path / 'data'}", "--config.train.steps=4",
+                    "--config.train.checkpoint_every=4", "--config.train.log_every=2"], check=True, capture_output=True)
+    r = subprocess.run([sys.executable, "-m", "sage_jax.evaluate", "--checkpoint", str(tmp_path / "run"),
+                        "--task", "push_buttons", "--trials", "1", "--max_steps", "16", "--out", str(tmp_path / "eval")],
+                       capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert json.loads((tmp_path / "eval" / "results.json").read_text())["per_trial"][0]["steps"] == 16
+    assert (tmp_path / "eval" / "timelines" / "trial_000.png").exists()
+    r = subprocess.run([sys.executable, "-m", "sage_jax.evaluate", "--checkpoint", str(tmp_path / "run"),
+                        "--task", "sort_blocks", "--trials", "1"], capture_output=True, text=True)
+    assert r.returncode == 2 and "checkpoint:" in r.stderr and "task:" in r.stderr
+
+
+def test_non_finite_action_ends_trial_as_failure():
+    env = make_env("push_buttons", image_size=48)
+
+    class NaNPolicy(ExpertPolicy):
+        def step(self, obs, *, sample_chunk, inject_stage=None):
+            out = super().step(obs, sample_chunk=sample_chunk)
+            return type(out)(out.stage_probs, out.action_chunk * float("nan") if len(self.injected) > 3 else
+                             out.action_chunk)
+
+    s = evaluate(NaNPolicy(env), "push_buttons", trials=1, env=env, log=lambda m: None)
+    r = s["per_trial"][0]
+    assert r["failed"] and "invalid action" in r["failure_reason"] and r["steps"] == 4

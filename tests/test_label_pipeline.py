@@ -1,0 +1,83 @@
+"""The labeling pipeline end to end on a tiny synthetic workspace: select -> import -> train -> apply -> report."""
+
+import json
+
+import numpy as np
+import pytest
+
+from sage_jax.labeling import autolabel
+from sage_jax.labeling.apply import apply_labels, load_probs
+from sage_jax.labeling.boundaries import import_boundaries
+from sage_jax.labeling.model_io import init_from_config, load_model
+from sage_jax.labeling.report import report, smoothing_comparison
+from sage_jax.labeling.selection import select
+from sage_jax.labeling.workspace import ground_truth_boundaries, read_ground_truth
+
+from label_helpers import tiny_workspace
+
+
+def _config(encoder=False):
+    import importlib.util
+    from pathlib import Path
+    path = Path(__file__).resolve().parents[1] / "configs" / "autolabel.py"
+    spec = importlib.util.spec_from_file_location("autolabel_config", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    c = mod.get_config("tiny,steps=3" + (",encoder" if encoder else ""))
+    c.train.batch_size = 8
+    return c
+
+
+def test_configs():
+    c, e = _config(), _config(encoder=True)
+    assert not c.model.use_diffusion and c.model.use_state and c.data.episodes == "labeled"
+    assert c.data.label_sources == "manual" and c.data.val_fraction == 0 and c.data.soft_label_delta_s == 1.0
+    assert not e.model.use_state and e.model.use_diffusion
+
+
+def test_select_import_train_apply_report(tmp_path):
+    ws = tiny_workspace(tmp_path, episodes=6, image_size=32)
+    with pytest.raises(autolabel.LabelingError, match="no episode is fully labeled"):
+        autolabel.train_autolabel(ws.root, tmp_path / "never", _config())
+    encoder = init_from_config(_config(encoder=True), ws)
+    info = select(ws, 2, method="active", encoder=encoder, seed=0, frame_stride=1)
+    assert info == {**info, "indices": select(ws, 2, method="active", encoder=encoder, seed=0, frame_stride=1,
+                                              write=False)["indices"]}  # deterministic
+    chosen = info["indices"]
+    assert json.loads((ws.root / "labeling" / "to_label.json").read_text())["indices"] == chosen
+    (tmp_path / "b.json").write_text(json.dumps(ground_truth_boundaries(ws, chosen)))
+    assert import_boundaries(ws, tmp_path / "b.json") == sorted(chosen)
+    # an episode labeled by hand counts as selected next time
+    assert not set(select(ws, 2, method="active", encoder=encoder, write=False)["indices"]) & set(chosen)
+
+    result = autolabel.train_autolabel(ws.root, tmp_path / "autolabel", _config())
+    assert result["labeled_episodes"] == 2 and result["finished"]
+    loaded = load_model(tmp_path / "autolabel")
+    assert loaded.spec.use_state and not loaded.spec.use_diffusion
+    manual_before = {i: ws.read_labels(i).stage.copy() for i in chosen}
+
+    res = apply_labels(loaded, ws, batch_episodes=3)
+    others = [i for i in range(len(ws)) if i not in chosen]
+    assert res.written == others and res.skipped_manual == [] and res.frames == sum(ws.lengths[i] for i in others)
+    for i in others:
+        lab = ws.read_labels(i)
+        assert lab.source == "auto" and lab.stage.shape == (ws.lengths[i],)
+        assert ((lab.stage >= 0) & (lab.stage < 3)).all() and (0 <= lab.confidence).all() and (lab.confidence <= 1).all()
+        assert load_probs(ws, i).shape == (ws.lengths[i], 3)
+    # manual labels are never overwritten, even when asked for explicitly
+    res = apply_labels(loaded, ws, episodes=chosen + others[:1], smoothing_method="viterbi")
+    assert res.skipped_manual == sorted(chosen) and res.written == others[:1]
+    assert (np.diff(ws.read_labels(others[0]).stage) >= 0).all()  # left-to-right prior: stages only advance
+    for i in chosen:
+        np.testing.assert_array_equal(ws.read_labels(i).stage, manual_before[i])
+        assert ws.read_labels(i).source == "manual"
+
+    rep = report(ws, tmp_path / "report")
+    assert rep["manual_episodes"] == 2 and rep["episodes_with_ground_truth"] == 6
+    manual_accs = [e["accuracy"] for e in rep["per_episode"] if e["source"] == "manual"]
+    assert manual_accs == [1.0, 1.0]
+    comp = smoothing_comparison(ws, others)
+    assert set(comp) >= {"online", "forward_backward/left_to_right", "viterbi/left_to_right"}
+    assert comp["online"]["episodes"] == len(others)
+    gt = read_ground_truth(ws, others[1]).stage
+    assert comp["online"]["mean_accuracy"] is not None and len(gt) == ws.lengths[others[1]]

@@ -1,0 +1,48 @@
+"""The im2col 1-D convolutions equal XLA's convolutions with PyTorch semantics."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from sage_jax.models.layers import Conv1d, ConvTranspose1dX2
+from sage_jax.models.vision import spatial_softmax
+
+
+def reference_conv(x, kernel, bias, stride, pad):
+    out = jax.lax.conv_general_dilated(x, kernel, (stride,), [(pad, pad)], dimension_numbers=("NWC", "WIO", "NWC"))
+    return out + bias
+
+
+@pytest.mark.parametrize("length,k,stride,pad", [(16, 5, 1, 2), (4, 5, 1, 2), (16, 3, 2, 1), (8, 1, 1, 0)])
+def test_conv1d_matches_lax(length, k, stride, pad):
+    x = jax.random.normal(jax.random.PRNGKey(0), (3, length, 6))
+    layer = Conv1d(5, k, stride=stride, padding=pad)
+    params = layer.init(jax.random.PRNGKey(1), x)
+    got = layer.apply(params, x)
+    want = reference_conv(x, params["params"]["kernel"], params["params"]["bias"], stride, pad)
+    np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-5)
+
+
+def test_conv_transpose_matches_pytorch_definition():
+    """ConvTranspose1d(k=4, s=2, p=1): y[o] = sum_{i,k: o = 2i - 1 + k} x[i] W[k], written as loops."""
+    x = jax.random.normal(jax.random.PRNGKey(0), (2, 5, 3))
+    layer = ConvTranspose1dX2(4)
+    params = layer.init(jax.random.PRNGKey(1), x)
+    w, b = np.asarray(params["params"]["kernel"]), np.asarray(params["params"]["bias"])
+    xn = np.asarray(x)
+    want = np.zeros((2, 10, 4)) + b
+    for i in range(5):
+        for kk in range(4):
+            o = 2 * i - 1 + kk
+            if 0 <= o < 10:
+                want[:, o] += xn[:, i] @ w[kk]
+    np.testing.assert_allclose(layer.apply(params, x), want, rtol=1e-5, atol=1e-5)
+
+
+def test_spatial_softmax_finds_peak():
+    maps = jnp.full((1, 9, 9, 2), -50.0)
+    maps = maps.at[0, 0, 8, 0].set(50.0).at[0, 4, 4, 1].set(50.0)  # (row 0, col 8) and the centre
+    kp = np.asarray(spatial_softmax(maps))
+    np.testing.assert_allclose(kp[0, 0], [1.0, -1.0], atol=1e-4)  # x right, y top
+    np.testing.assert_allclose(kp[0, 1], [0.0, 0.0], atol=1e-4)

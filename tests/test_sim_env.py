@@ -1,0 +1,101 @@
+"""The simulated robot's API: spec, observations, low-level control, stages and failures."""
+
+import numpy as np
+import pytest
+
+from sage_jax.sim import list_tasks, make_env, parse_task
+from sage_jax.sim import ur5_kinematics as kin
+from sage_jax.sim.experts.base import CLOSED, OPEN, R_DOWN
+
+DOWN = kin.canonical_rotvec(R_DOWN)
+
+
+@pytest.fixture(scope="module")
+def push_env():
+    env = make_env("push_buttons", seed=0, image_size=64)
+    yield env
+    env.close()
+
+
+def test_parse_task_and_unknown_names():
+    assert parse_task("push_buttons") == ("push_buttons", None)
+    assert parse_task("sort_blocks:endless") == ("sort_blocks", "endless")
+    assert "wipe_dish:distracting" in list_tasks()
+    with pytest.raises(ValueError, match="push_buttons:distracting"):
+        parse_task("push_button")
+    with pytest.raises(ValueError, match="valid variants: distracting"):
+        parse_task("wipe_dish:endless")
+    with pytest.raises(ValueError, match="sort_blocks:endless"):
+        make_env("nope")
+
+
+def test_spec_and_observation(push_env):
+    spec = push_env.spec
+    assert (spec.task, spec.fps, spec.proprio_dim, spec.action_dim) == ("push_buttons", 10.0, 7, 7)
+    assert spec.cameras == {"camera0": (64, 64, 3)}
+    assert spec.stage_names == ("press_yellow", "press_pink", "press_blue")
+    obs = push_env.reset(seed=3)
+    assert obs["rgb"]["camera0"].shape == (64, 64, 3) and obs["rgb"]["camera0"].dtype == np.uint8
+    assert obs["proprio"].shape == (7,) and obs["proprio"].dtype == np.float32
+    res = push_env.step(np.r_[push_env.tcp_pose(), 0.0].astype(np.float32))
+    assert (res.stage, res.stages_completed, res.failed, res.done) == (0, 0, False, False)
+    assert res.info["step"] == 1
+
+
+def test_reset_is_deterministic_and_seeds_differ(push_env):
+    a = push_env.reset(seed=5)["rgb"]["camera0"]
+    b = push_env.reset(seed=5)["rgb"]["camera0"]
+    c = push_env.reset(seed=6)["rgb"]["camera0"]
+    assert np.array_equal(a, b)
+    assert not np.array_equal(a, c)
+
+
+def test_low_level_control_tracks_target_at_500hz(push_env):
+    push_env.reset(seed=0)
+    target = push_env.tcp_pose() + np.array([0.05, -0.03, -0.04, 0, 0, 0])
+    push_env.set_target(target, 0.02)
+    for _ in range(250):  # 0.5 s at 500 Hz
+        push_env.advance(0.002)
+    np.testing.assert_allclose(push_env.tcp_pose()[:3], target[:3], atol=1e-4)
+    assert abs(push_env.gripper_width() - 0.02) < 1e-6
+    assert push_env.joint_positions().shape == (6,) and push_env.joint_velocities().shape == (6,)
+    np.testing.assert_allclose(kin.forward_pose(push_env.joint_positions())[:3], push_env.tcp_pose()[:3], atol=1e-9)
+    assert push_env.observe()["rgb"]["camera0"].shape == (64, 64, 3)
+
+
+def _press(env, xy):
+    from sage_jax.sim.tasks import push_buttons as pb
+    res = None
+    for z, n in ((0.1, 25), (pb.CAP_TOP - pb.TRAVEL + 0.0015, 15), (0.1, 15)):
+        for _ in range(n):
+            res = env.step(np.r_[xy, z, DOWN, CLOSED])
+    return res
+
+
+def test_push_buttons_order_and_wrong_order_failure(push_env):
+    push_env.reset(seed=1)
+    res = _press(push_env, push_env.task.positions["yellow"][:2])
+    assert (res.stages_completed, res.stage, res.failed) == (1, 1, False)
+    res = _press(push_env, push_env.task.positions["yellow"][:2])  # the same button again: wrong order
+    assert res.failed and res.done and "yellow" in res.info["failure_reason"]
+
+
+def test_sort_blocks_wrong_colour_grasp_fails():
+    from sage_jax.sim.tasks import sort_blocks as sb
+    env = make_env("sort_blocks", image_size=48)
+    env.reset(seed=2)
+    p = env.body_pos(env.task.table_blocks("blue")[0])
+    for z, w, n in ((0.12, OPEN, 25), (sb.HALF, OPEN, 15), (sb.HALF, CLOSED, 5)):
+        for _ in range(n):
+            res = env.step(np.r_[p[:2], z, DOWN, w])
+    assert res.info["attached"] is not None and res.failed and res.done
+    env.close()
+
+
+def test_distracting_variants_add_unseen_colours():
+    env = make_env("push_buttons:distracting", image_size=48)
+    assert env.has_body("cap_grey")
+    env = make_env("sort_blocks", variant="distracting", image_size=48)
+    assert env.has_body("yellow_0") and env.has_body("green_0")
+    env = make_env("wipe_dish:distracting", image_size=48)
+    assert env.has_body("distractor_green")

@@ -1,0 +1,59 @@
+"""Scripted experts succeed (the 100-seed check is launch/check_experts.py) and label both boundaries."""
+
+import numpy as np
+import pytest
+
+from sage_jax.sim import make_env, make_expert
+from sage_jax.sim.collect_lib import episode_seed
+from sage_jax.sim.rollout import expert_episode
+
+SEEDS = 10
+
+
+@pytest.mark.parametrize("task", ["push_buttons", "sort_blocks", "wipe_dish"])
+def test_expert_succeeds_on_ten_seeds(task):
+    env = make_env(task, image_size=48)
+    results = [expert_episode(env, make_expert(env, seed=episode_seed(0, i)), episode_seed(0, i))
+               for i in range(SEEDS)]
+    assert sum(r["info"]["success"] for r in results) == SEEDS
+    for r in results:  # labels: in order, non-decreasing, all stages present
+        s = r["stage"]
+        assert s[0] == 0 and np.all(np.diff(s) >= 0) and s[-1] == env.spec.num_stages - 1
+    env.close()
+
+
+@pytest.mark.parametrize("task", ["push_buttons:distracting", "sort_blocks:distracting", "wipe_dish:distracting"])
+def test_expert_succeeds_on_distracting_variant(task):
+    env = make_env(task, image_size=48)
+    r = expert_episode(env, make_expert(env, seed=1), 11)
+    assert r["info"]["success"], r["info"]
+    env.close()
+
+
+def test_push_buttons_episode_length():
+    env = make_env("push_buttons", image_size=48)
+    steps = [expert_episode(env, make_expert(env, seed=s), s)["info"]["steps"] for s in range(3)]
+    assert all(70 <= n <= 220 for n in steps), steps
+
+
+def test_sort_blocks_pre_grasp_boundary_is_earlier_than_post_placement():
+    env = make_env("sort_blocks", image_size=48)
+    post = expert_episode(env, make_expert(env, seed=4, boundary="post_placement"), 4)
+    pre = expert_episode(env, make_expert(env, seed=4, boundary="pre_grasp"), 4)
+    assert np.array_equal(post["action"], pre["action"])  # same motion, different labels
+    for k in range(1, 4):
+        # stage k starts at the grasp of block k under pre_grasp, at the drop of block k-1 under post_placement
+        assert np.argmax(pre["stage"] == k) > np.argmax(post["stage"] == k)
+    with pytest.raises(ValueError, match="pre_grasp"):
+        make_expert(make_env("push_buttons", image_size=48), boundary="pre_grasp")
+
+
+def test_endless_restocks_and_counts(monkeypatch):
+    from sage_jax.sim.tasks import sort_blocks as sb
+    monkeypatch.setattr(sb, "ENDLESS_GOAL", 6)
+    env = make_env("sort_blocks:endless", image_size=48)
+    r = expert_episode(env, make_expert(env, seed=0), 0)
+    assert env.task.completed == 6 and env.task.correct_grasps == 6 and not env.task.failed
+    assert any(k == "restock" for k, _, _ in env.task.events)
+    assert len(env.task.table_blocks("red")) >= 2 and len(env.task.table_blocks("blue")) >= 2
+    assert set(np.unique(r["stage"])) == {0, 1, 2, 3}

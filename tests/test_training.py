@@ -1,0 +1,120 @@
+"""Training launcher: resume equals an uninterrupted run, data parallel over 2 devices and over
+2 jax.distributed processes equals 1, NaN guard, config typos rejected."""
+
+import json
+import os
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+TRAIN = [sys.executable, "-m", "sage_jax.train", "--config", str(ROOT / "configs" / "tiny.py")]
+SMALL = ["--config.train.steps=6", "--config.train.log_every=1", "--config.train.checkpoint_every=3",
+         "--config.train.eval_episodes=0", "--config.model.unet.down_dims=(16,32,64)",
+         "--config.model.vision.widths=(8,16)", "--config.train.batch_size=8"]
+
+
+def run(args, env_extra=None, check=True, timeout=600):
+    env = {**os.environ, "JAX_PLATFORMS": "cpu", **(env_extra or {})}
+    out = subprocess.run(args, cwd=ROOT, env=env, capture_output=True, text=True, timeout=timeout)
+    if check and out.returncode != 0:
+        raise AssertionError(f"{' '.join(args)} failed ({out.returncode}):\n{out.stderr[-4000:]}")
+    return out
+
+
+def losses(workdir):
+    rows = [json.loads(line) for line in (Path(workdir) / "metrics.jsonl").read_text().splitlines()]
+    return {r["step"]: r["loss"] for r in rows}
+
+
+def test_resume_continues_and_matches_uninterrupted(tmp_path, synthetic_dataset):
+    data = f"--config.dataset={synthetic_dataset.root}"
+    run(TRAIN + ["--workdir", str(tmp_path / "a"), data] + SMALL)
+    run(TRAIN + ["--workdir", str(tmp_path / "b"), data, "--config.train.max_steps_this_run=3"] + SMALL)
+    first = losses(tmp_path / "b")
+    assert max(first) == 3 and (tmp_path / "b" / "checkpoints" / "3").is_dir()
+    run(TRAIN + ["--workdir", str(tmp_path / "b"), data, "--config.train.max_steps_this_run=3"] + SMALL)
+    full, resumed = losses(tmp_path / "a"), losses(tmp_path / "b")
+    assert sorted(resumed) == list(range(1, 7))
+    np.testing.assert_allclose([resumed[s] for s in range(4, 7)], [full[s] for s in range(4, 7)], rtol=1e-6)
+    cfg = json.loads((tmp_path / "b" / "config.json").read_text())
+    assert cfg["train"]["steps"] == 6 and cfg["dataset"] == str(synthetic_dataset.root)
+    # A changed architecture in the same workdir is refused, naming the key.
+    out = run(TRAIN + ["--workdir", str(tmp_path / "b"), data, "--config.model.state.hidden_dim=8"] + SMALL, check=False)
+    assert out.returncode != 0 and "model.state.hidden_dim" in out.stderr
+
+
+def test_two_host_devices_give_the_same_loss(tmp_path, synthetic_dataset):
+    data = f"--config.dataset={synthetic_dataset.root}"
+    run(TRAIN + ["--workdir", str(tmp_path / "one"), data] + SMALL)
+    run(TRAIN + ["--workdir", str(tmp_path / "two"), data] + SMALL,
+        env_extra={"XLA_FLAGS": "--xla_force_host_platform_device_count=2"})
+    one, two = losses(tmp_path / "one"), losses(tmp_path / "two")
+    np.testing.assert_allclose([two[s] for s in sorted(one)], [one[s] for s in sorted(one)], rtol=2e-4, atol=1e-5)
+
+
+def free_port():
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_two_distributed_processes_give_the_same_loss(tmp_path, synthetic_dataset):
+    data = f"--config.dataset={synthetic_dataset.root}"
+    run(TRAIN + ["--workdir", str(tmp_path / "single"), data] + SMALL)
+    port = free_port()
+    env = {**os.environ, "JAX_PLATFORMS": "cpu"}
+    procs = [subprocess.Popen(TRAIN + ["--workdir", str(tmp_path / "multi"), data,
+                                       f"--coordinator_address=127.0.0.1:{port}", "--num_processes=2",
+                                       f"--process_id={i}"] + SMALL,
+                              cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+             for i in range(2)]
+    for p in procs:
+        _, err = p.communicate(timeout=600)
+        assert p.returncode == 0, err[-4000:]
+    single, multi = losses(tmp_path / "single"), losses(tmp_path / "multi")
+    np.testing.assert_allclose([multi[s] for s in sorted(single)], [single[s] for s in sorted(single)],
+                               rtol=2e-4, atol=1e-5)
+
+
+def test_config_typo_is_rejected(tmp_path, synthetic_dataset):
+    out = run(TRAIN + ["--workdir", str(tmp_path / "w"), f"--config.dataset={synthetic_dataset.root}",
+                       "--config.train.stpes=5"], check=False)
+    assert out.returncode != 0 and "stpes" in out.stderr
+
+
+def test_missing_dataset_is_a_clear_error(tmp_path):
+    out = run(TRAIN + ["--workdir", str(tmp_path / "w"), f"--config.dataset={tmp_path / 'nope'}"], check=False)
+    assert out.returncode != 0 and "not a sage_jax dataset (no manifest.json)" in out.stderr
+
+
+def test_nan_guard_stops_and_keeps_last_good_checkpoint(tmp_path, synthetic_dataset, monkeypatch):
+    import jax.numpy as jnp
+
+    from configs_loader import load_config
+    from sage_jax.training import loop
+
+    real = loop.make_train_step
+
+    def poisoned(*args, **kwargs):
+        step_fn = real(*args, **kwargs)
+
+        def wrapped(state, batch, rng):
+            new_state, metrics = step_fn(state, batch, rng)
+            metrics["loss"] = jnp.where(state.step >= 4, jnp.nan, metrics["loss"])
+            return new_state, metrics
+        return wrapped
+
+    monkeypatch.setattr(loop, "make_train_step", poisoned)
+    config = load_config("tiny.py")
+    config.dataset = str(synthetic_dataset.root)
+    config.train.steps, config.train.log_every, config.train.checkpoint_every = 8, 1, 2
+    config.train.eval_episodes = 0
+    with pytest.raises(loop.NonFiniteLossError, match="non-finite training metrics at step 5.*last good checkpoint is step 4"):
+        loop.train_and_evaluate(config, tmp_path / "w")
+    saved = sorted(int(p.name) for p in (tmp_path / "w" / "checkpoints").iterdir() if p.name.isdigit())
+    assert saved == [2, 4]
