@@ -1,5 +1,6 @@
 """Models of the labeling pipeline (DESIGN §4): the auto-label model, or with ``:encoder``
-the core-set feature encoder; ``:tiny`` shrinks either for tests and laptops.
+the core-set feature encoder; ``:tiny`` shrinks either for tests (28 px crops of small
+synthetic images), ``:small`` for a CPU on real 96 px data; ``:delta=S`` sets δ, ``:steps=N`` the steps.
 
     python -m sage_jax.label train --config configs/autolabel.py --dataset data/ws --workdir runs/autolabel
     python -m sage_jax.label select --dataset data/ws --budget 20 --encoder_workdir runs/coreset_encoder \
@@ -18,7 +19,7 @@ from sage_jax.config_base import default_config, parse_arg
 
 
 def get_config(arg=None):
-    a = parse_arg(arg, tiny=False, encoder=False, delta=1.0, steps=0)
+    a = parse_arg(arg, tiny=False, small=False, encoder=False, delta=1.0, steps=0)
     c = default_config()
     c.data.val_fraction = 0.0
     c.train.eval_episodes = 0
@@ -58,6 +59,16 @@ def get_config(arg=None):
         c.train.log_every = 20
         c.train.checkpoint_every = 1000
         c.train.prefetch = 1
+    if a.small:  # a CPU-sized encoder at the full crop (real 96 px datasets on a laptop)
+        c.model.vision.widths = (16, 32, 64)
+        c.model.vision.blocks = (1, 1, 1)
+        c.model.vision.num_keypoints = 16
+        c.model.vision.feature_dim = 32
+        c.model.state.hidden_dim = 64
+        c.model.unet.down_dims = (64, 128, 256)
+        c.train.batch_size = 16
+        c.train.lr = 1e-3
+        c.train.warmup_steps = 50
     if a.steps:
         c.train.steps = int(a.steps)
     return c

@@ -29,6 +29,8 @@ _OUT = flags.DEFINE_string("out", "bench_labeling.json", "output JSON")
 _BUDGET = flags.DEFINE_integer("budget", 20, "selection budget")
 _APPLY_EPISODES = flags.DEFINE_integer("apply_episodes", 16, "episodes for the apply throughput")
 _BATCH = flags.DEFINE_integer("batch_episodes", 4, "episodes per recurrence call")
+_RANDOM_DIM = flags.DEFINE_integer("random_feature_dim", 0, "also time Δ on random features of this dimension "
+                                   "(same episode lengths; e.g. 74 = the default encoder's frame feature)")
 _STRIDES = flags.DEFINE_list("frame_strides", ["1", "2"], "coverage frame strides to time")
 _CONFIG = config_flags.DEFINE_config_file("config", "configs/autolabel.py", "auto-label model config",
                                           lock_config=False)
@@ -64,6 +66,8 @@ def main(argv):
     out["feature_seconds"] = time.perf_counter() - t0
     out["feature_frames_per_s"] = out["frames"] / out["feature_seconds"]
     out["feature_dim"] = int(feats[0].shape[1])
+    out["encoder_vision_widths"] = list(enc_cfg.model.vision.widths)
+    print(f"features: {out['feature_frames_per_s']:.0f} frames/s, dim {out['feature_dim']}", flush=True)
     out["coreset"] = {}
     for stride in (int(s) for s in _STRIDES.value):
         t0 = time.perf_counter()
@@ -79,6 +83,20 @@ def main(argv):
             "first_call_seconds_with_compile": first, "budget": _BUDGET.value, "selected": chosen,
             "psi": coreset.core_set_radius(delta, chosen)}
         print(f"core-set stride {stride}: {t2 - t0:.2f} s (Δ {t1 - t0:.2f} s, greedy {t2 - t1:.3f} s)", flush=True)
+
+    if _RANDOM_DIM.value:
+        rng = np.random.default_rng(0)
+        rand = [rng.normal(size=(n, _RANDOM_DIM.value)).astype(np.float32) for n in ds.lengths]
+        for stride in (int(s) for s in _STRIDES.value):
+            coreset.coverage_matrix(rand, frame_stride=stride)
+            t0 = time.perf_counter()
+            delta = coreset.coverage_matrix(rand, frame_stride=stride)
+            t1 = time.perf_counter()
+            coreset.greedy_core_set(delta, _BUDGET.value, seed=0)
+            t2 = time.perf_counter()
+            out["coreset"][f"random_dim{_RANDOM_DIM.value}_stride{stride}"] = {
+                "coverage_seconds": t1 - t0, "greedy_seconds": t2 - t1, "selection_seconds": t2 - t0}
+            print(f"core-set random dim {_RANDOM_DIM.value} stride {stride}: {t2 - t0:.2f} s", flush=True)
 
     cfg = _CONFIG.value
     loaded = init_from_config(cfg, ds)

@@ -33,6 +33,9 @@ flags.DEFINE_integer("rt_priority", 10, "SCHED_FIFO priority of the servo thread
 flags.DEFINE_float("inference_budget", 0.5, "Policy-step budget (s) for the run; loose so a loaded machine completes "
                    "the measurement (the latency itself is what is reported).")
 flags.DEFINE_float("max_frame_age", 1.0, "Camera frame age limit (s) for the run.")
+flags.DEFINE_integer("rt_emulator", 20, "SCHED_FIFO priority for the emulated controller (its child process and "
+                     "its arm-bridge thread here), standing in for a real controller's dedicated real-time CPU; "
+                     "0 = leave it at normal priority (it then competes with every other job on the machine).")
 flags.DEFINE_string("host_prefix", "127.0.0.", "Loopback prefix; rates use .150 and .151.")
 
 
@@ -42,6 +45,26 @@ def _stats(x) -> dict:
         return {"n": 0}
     return {"n": int(x.size), "p50": round(float(np.percentile(x, 50)), 3), "p99": round(float(np.percentile(x, 99)), 3),
             "max": round(float(x.max()), 3), "mean": round(float(x.mean()), 3)}
+
+
+def _rt_emulator(em) -> str:
+    import threading
+
+    param = os.sched_param(FLAGS.rt_emulator)
+    n, errors = 0, []
+    tids = []
+    try:
+        tids = [int(t) for t in os.listdir(f"/proc/{em.pid}/task")]
+    except OSError as e:
+        errors.append(str(e))
+    tids += [t.native_id for t in threading.enumerate() if t.name == "emu-arm-bridge"]
+    for tid in tids:
+        try:
+            os.sched_setscheduler(tid, os.SCHED_FIFO, param)
+            n += 1
+        except OSError as e:
+            errors.append(str(e))
+    return f"SCHED_FIFO {FLAGS.rt_emulator} on {n} thread(s)" + (f"; errors: {errors[:2]}" if errors else "")
 
 
 def bench_rate(rate: int, i: int, real_policy) -> dict:
@@ -57,6 +80,7 @@ def bench_rate(rate: int, i: int, real_policy) -> dict:
     arm = emu.SimTaskArm(env)
     version = (3, 15, 0) if rate <= 125 else (5, 11, 0)
     em = emu.EmulatedController(host, arm=arm, version=version).start()
+    rt_note = _rt_emulator(em) if FLAGS.rt_emulator > 0 else "off"
     try:
         if real_policy is not None:
             policy = ProbePolicy(real_policy, env, lock=arm.lock)
@@ -88,6 +112,7 @@ def bench_rate(rate: int, i: int, real_policy) -> dict:
         "warmup_ms": res.warmup_ms,
         "late_chunks": ep.get("late_chunks"), "dropped_actions": ep.get("dropped_actions"),
         "loadavg_before_after": [round(load0[0], 2), round(load1[0], 2)],
+        "emulator_rt": rt_note,
     }
     if periods is not None and len(periods):
         out["servo_period_p99_within_1ms_of_nominal"] = bool(abs(np.percentile(periods, 99) - nominal) <= 1.0)

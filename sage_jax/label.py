@@ -1,11 +1,12 @@
 """Semi-automatic stage labeling (DESIGN §4): a person labels a few episodes, a model the rest.
 
     python -m sage_jax.label fork   --dataset data/sort_blocks --out data/ws   # workspace; labels -> ground_truth/
-    python -m sage_jax.label select --dataset data/ws --budget 20 --encoder_workdir runs/enc \
-        --encoder_config configs/autolabel.py:encoder                          # core-set: episodes to label
+    python -m sage_jax.label select --dataset data/ws --budget 20          # core-set: episodes to label
+        # (trains the diffusion-only encoder in <dataset>/labeling/encoder first; --encoder_workdir,
+        #  --encoder_config=configs/autolabel.py:encoder,small to choose; --method=random for the baseline)
     python -m sage_jax.label serve  --dataset data/ws                          # labeling page on 127.0.0.1:8765
     python -m sage_jax.label import --dataset data/ws --boundaries marks.csv   # or boundaries from a file
-    python -m sage_jax.label train  --dataset data/ws --workdir runs/autolabel --config configs/autolabel.py
+    python -m sage_jax.label train  --dataset data/ws --workdir runs/autolabel [--config configs/autolabel.py]
     python -m sage_jax.label apply  --dataset data/ws --workdir runs/autolabel [--smoothing viterbi]
     python -m sage_jax.label report --dataset data/ws                          # accuracy vs ground_truth/
 
@@ -30,10 +31,11 @@ _METHOD = flags.DEFINE_enum("method", "active", ["active", "random"], "select: c
 _SEED = flags.DEFINE_integer("seed", 0, "select: seed (tie-breaks, random selection)")
 _FRAME_STRIDE = flags.DEFINE_integer("frame_stride", 2, "select: use every n-th frame in the coverage (1 = all)")
 _ENCODER_WORKDIR = flags.DEFINE_string("encoder_workdir", None, "select: workdir of the diffusion-only encoder "
-                                       "(trained there first with --encoder_config if it has no checkpoint)")
+                                       "(default <dataset>/labeling/encoder; trained there first if it has no "
+                                       "checkpoint)")
 _ENCODER_CONFIG = config_flags.DEFINE_config_file("encoder_config", None, "select: config of the encoder "
-                                                  "(configs/autolabel.py:encoder)", lock_config=False)
-_CONFIG = config_flags.DEFINE_config_file("config", None, "train: config (configs/autolabel.py[:tiny])",
+                                                  "(default configs/autolabel.py:encoder)", lock_config=False)
+_CONFIG = config_flags.DEFINE_config_file("config", None, "train: config (default configs/autolabel.py)",
                                           lock_config=True)
 _WORKDIR = flags.DEFINE_string("workdir", None, "train/apply: workdir of the auto-label model")
 _LABEL_SOURCES = flags.DEFINE_string("label_sources", "manual", "train: label sources to learn from")
@@ -56,6 +58,20 @@ def _need(flag, verb):
     return flag.value
 
 
+def _default_config(arg=None):
+    """configs/autolabel.py of this checkout (flags may name another file)."""
+    import importlib.util
+    from pathlib import Path
+    path = Path(__file__).resolve().parents[1] / "configs" / "autolabel.py"
+    if not path.exists():
+        raise app.UsageError(f"no default config at {path}: pass --config / --encoder_config")
+    spec = importlib.util.spec_from_file_location("labeling_autolabel_config", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    config = mod.get_config(arg)
+    return config
+
+
 def _open(verb):
     from sage_jax.data.dataset import Dataset
     return Dataset.open(_need(_DATASET, verb))
@@ -76,16 +92,14 @@ def run(verb: str) -> dict | None:
             from sage_jax.labeling.model_io import load_model
             from sage_jax.labeling.coreset import SelectionError
             from sage_jax.labeling.workspace import manual_episodes
-            workdir = _need(_ENCODER_WORKDIR, verb)
+            workdir = _ENCODER_WORKDIR.value or str(ds.root / "labeling" / "encoder")
             free = len(ds) - len(manual_episodes(ds))
             if not 1 <= budget <= free:  # fail before training anything
                 raise SelectionError(f"--budget={budget}: expected 1..{free} ({len(ds)} episodes in {ds.root}, "
                                      f"{len(ds) - free} already labeled by hand)")
             if not autolabel.has_checkpoint(workdir):
-                if _ENCODER_CONFIG.value is None:
-                    raise app.UsageError(f"{workdir} has no encoder checkpoint: pass --encoder_config="
-                                         f"configs/autolabel.py:encoder to train one")
-                autolabel.train_encoder(ds.root, workdir, _ENCODER_CONFIG.value)
+                print(f"training the core-set encoder in {workdir} (diffusion loss only)", flush=True)
+                autolabel.train_encoder(ds.root, workdir, _ENCODER_CONFIG.value or _default_config("encoder"))
             encoder = load_model(workdir)
         info = select(ds, budget, method=_METHOD.value, encoder=encoder, seed=_SEED.value,
                       frame_stride=_FRAME_STRIDE.value)
@@ -108,9 +122,8 @@ def run(verb: str) -> dict | None:
     if verb == "train":
         from sage_jax.labeling.autolabel import train_autolabel
         ds = _open(verb)
-        if _CONFIG.value is None:
-            raise app.UsageError("train: flag --config is required (configs/autolabel.py)")
-        return train_autolabel(ds.root, _need(_WORKDIR, verb), _CONFIG.value, _LABEL_SOURCES.value)
+        config = _CONFIG.value if _CONFIG.value is not None else _default_config()
+        return train_autolabel(ds.root, _need(_WORKDIR, verb), config, _LABEL_SOURCES.value)
     if verb == "apply":
         from sage_jax.labeling.apply import apply_labels
         from sage_jax.labeling.model_io import load_model

@@ -21,6 +21,7 @@ outside the workspace, 10 command refused, 11 control script stopped, 12 excepti
 from __future__ import annotations
 
 import json
+import os
 import sys
 
 from absl import app, flags
@@ -93,6 +94,15 @@ def main(argv):
     if FLAGS.summary_json:
         with open(FLAGS.summary_json, "w") as f:
             json.dump(result.summary(), f, indent=1, default=str)
+    if FLAGS.robot == "ur5":
+        from sage_jax.runtime.backends import ur5
+
+        if ur5.release_dead_interfaces():
+            # an RTDEIOInterface on a dead connection would abort the process in its destructor
+            # (ur_rtde 1.6.5), replacing our exit code by 134: leave without running destructors
+            sys.stdout.flush()
+            sys.stderr.flush()
+            os._exit(result.exit_code)
     return result.exit_code
 
 

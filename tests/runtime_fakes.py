@@ -2,10 +2,22 @@
 
 from __future__ import annotations
 
+import faulthandler
 import threading
 import time
 
+import pytest
+
 from sage_jax.runtime.testing import ButtonsOraclePolicy, ProbePolicy, StallableCamera  # noqa: F401
+
+
+@pytest.fixture(autouse=True)
+def bounded_test(request):
+    """Hard bound per test (no pytest-timeout here): dump every thread's stack and exit the process if a
+    test runs longer than the module's TEST_TIMEOUT_S (default 120 s), so nothing can hang CI."""
+    faulthandler.dump_traceback_later(getattr(request.module, "TEST_TIMEOUT_S", 120.0), exit=True)
+    yield
+    faulthandler.cancel_dump_traceback_later()
 
 
 class InjectWhen:

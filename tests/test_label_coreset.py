@@ -23,12 +23,18 @@ def _reference_delta(feats):
     return out
 
 
-@pytest.mark.parametrize("block", [1, 2, 4, 0])
-def test_coverage_matches_brute_force_for_any_block(block):
-    feats = _features()
-    delta = coreset.coverage_matrix(feats, block=block)
+@pytest.mark.parametrize("block_frames", [16, 32, 48, 0])
+def test_coverage_matches_brute_force_for_any_block(block_frames):
+    feats = _features() + [np.ones((40, 6), np.float32)]  # an episode longer than two tiles
+    delta = coreset.coverage_matrix(feats, block_frames=block_frames)
     np.testing.assert_allclose(delta, _reference_delta(feats), atol=1e-5)
     np.testing.assert_allclose(np.diag(delta), 0.0, atol=1e-5)
+
+
+def test_frame_stride_subsamples_each_episode():
+    feats = _features(n=5, seed=4)
+    np.testing.assert_allclose(coreset.coverage_matrix(feats, frame_stride=2),
+                               _reference_delta([f[::2] for f in feats]), atol=1e-5)
 
 
 def test_greedy_minimises_psi_each_step():

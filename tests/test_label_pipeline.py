@@ -13,17 +13,12 @@ from sage_jax.labeling.report import report, smoothing_comparison
 from sage_jax.labeling.selection import select
 from sage_jax.labeling.workspace import ground_truth_boundaries, read_ground_truth
 
+from configs_loader import load_config
 from label_helpers import tiny_workspace
 
 
 def _config(encoder=False):
-    import importlib.util
-    from pathlib import Path
-    path = Path(__file__).resolve().parents[1] / "configs" / "autolabel.py"
-    spec = importlib.util.spec_from_file_location("autolabel_config", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    c = mod.get_config("tiny,steps=3" + (",encoder" if encoder else ""))
+    c = load_config("autolabel.py", "tiny,steps=3" + (",encoder" if encoder else ""))
     c.train.batch_size = 8
     return c
 
@@ -52,6 +47,7 @@ def test_select_import_train_apply_report(tmp_path):
 
     result = autolabel.train_autolabel(ws.root, tmp_path / "autolabel", _config())
     assert result["labeled_episodes"] == 2 and result["finished"]
+    assert autolabel.train_autolabel(ws.root, tmp_path / "autolabel", _config())["reused"]  # finished: reused
     loaded = load_model(tmp_path / "autolabel")
     assert loaded.spec.use_state and not loaded.spec.use_diffusion
     manual_before = {i: ws.read_labels(i).stage.copy() for i in chosen}
@@ -65,17 +61,24 @@ def test_select_import_train_apply_report(tmp_path):
         assert ((lab.stage >= 0) & (lab.stage < 3)).all() and (0 <= lab.confidence).all() and (lab.confidence <= 1).all()
         assert load_probs(ws, i).shape == (ws.lengths[i], 3)
     # manual labels are never overwritten, even when asked for explicitly
-    res = apply_labels(loaded, ws, episodes=chosen + others[:1], smoothing_method="viterbi")
+    res = apply_labels(loaded, ws, episodes=chosen + others[:1], smoothing_method="viterbi",
+                       batch_episodes=3)
     assert res.skipped_manual == sorted(chosen) and res.written == others[:1]
     assert (np.diff(ws.read_labels(others[0]).stage) >= 0).all()  # left-to-right prior: stages only advance
     for i in chosen:
         np.testing.assert_array_equal(ws.read_labels(i).stage, manual_before[i])
         assert ws.read_labels(i).source == "manual"
 
+    # more labels later: the old workdir is refused rather than silently reused
+    (tmp_path / "more.json").write_text(json.dumps(ground_truth_boundaries(ws, others[2:3])))
+    import_boundaries(ws, tmp_path / "more.json")
+    with pytest.raises(autolabel.LabelingError, match="different set of labeled episodes"):
+        autolabel.train_autolabel(ws.root, tmp_path / "autolabel", _config())
+
     rep = report(ws, tmp_path / "report")
-    assert rep["manual_episodes"] == 2 and rep["episodes_with_ground_truth"] == 6
+    assert rep["manual_episodes"] == 3 and rep["episodes_with_ground_truth"] == 6
     manual_accs = [e["accuracy"] for e in rep["per_episode"] if e["source"] == "manual"]
-    assert manual_accs == [1.0, 1.0]
+    assert manual_accs == [1.0, 1.0, 1.0]
     comp = smoothing_comparison(ws, others)
     assert set(comp) >= {"online", "forward_backward/left_to_right", "viterbi/left_to_right"}
     assert comp["online"]["episodes"] == len(others)

@@ -19,8 +19,9 @@ import sys
 
 import pytest
 
-from runtime_fakes import check_recording
+from runtime_fakes import bounded_test, check_recording  # noqa: F401  (bounded_test: autouse time bound)
 
+TEST_TIMEOUT_S = 600.0  # per test (the checkpoint fixture trains before the bound starts)
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 pytestmark = pytest.mark.slow
 

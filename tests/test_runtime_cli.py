@@ -7,6 +7,7 @@ import subprocess
 import sys
 
 import pytest
+from runtime_fakes import bounded_test  # noqa: F401  (autouse: a hard per-test time bound)
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 

@@ -18,7 +18,6 @@ from __future__ import annotations
 import itertools
 import os
 import signal
-import threading
 import time
 
 import numpy as np
@@ -26,6 +25,7 @@ import pytest
 
 from runtime_fakes import BOX_HIGH, BOX_LOW, ButtonsOraclePolicy, InjectWhen, StallableCamera, check_recording, \
     make_push_buttons_env, moving
+from runtime_fakes import bounded_test  # noqa: F401  (autouse: a hard per-test time bound)
 from sage_jax.runtime.camera import SimCamera
 from sage_jax.runtime.runner import RunConfig, run
 
@@ -142,7 +142,11 @@ def _assert_stopped_within_period(rig, t_fault):
     """servoStop reached the controller within one control period (typically within one servo period;
     the measured value is in res/TIMES for the report)."""
     dt = rig.servo_stop_after(t_fault)
-    assert dt is not None, "servoStop never reached the controller"
+    res = rig.res
+    assert dt is not None, (
+        f"servoStop never reached the controller: fault at {t_fault}, servoStop sent at {res.stop_sent_at} "
+        f"(returned {res.stop_ack}); controller events: "
+        f"{[(round(e.t - t_fault, 4), e.kind) for e in rig.em.events.events(['servoStop', 'stopScript', 'program_stopped', 'watchdog_fired', 'protective_stop'])]}")
     assert dt <= CONTROL_PERIOD, f"servoStop reached the controller {1e3 * dt:.1f} ms after the fault"
     _note(rig, dt)
     return dt
@@ -235,6 +239,12 @@ def test_ur5_fault_connection_drop(rig_factory):
     # the controller side: the script's watchdog (setWatchdog) stops the program without packages
     fired = rig.em.events.first(["watchdog_fired", "program_stopped"], since=rig.t_inject)
     assert fired is not None, "the controller never stopped the arm after the drop"
+    # ur_rtde 1.6.5's RTDEIOInterface would abort the process in its destructor on the dead socket:
+    # close it properly now that the controller takes connections again
+    from sage_jax.runtime.backends import ur5
+
+    rig.em.allow_connections()
+    assert ur5.release_dead_interfaces() == 0
 
 
 @pytest.fixture(scope="module", autouse=True)

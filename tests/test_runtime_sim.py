@@ -9,13 +9,12 @@ from __future__ import annotations
 
 import os
 import signal
-import threading
 
-import numpy as np
 import pytest
 
 from runtime_fakes import BOX_HIGH, BOX_LOW, ButtonsOraclePolicy, InjectWhen, StallableCamera, check_recording, \
     make_push_buttons_env, moving
+from runtime_fakes import bounded_test  # noqa: F401  (autouse: a hard per-test time bound)
 from sage_jax.runtime.camera import SimCamera
 from sage_jax.runtime.runner import RunConfig, run
 

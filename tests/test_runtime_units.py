@@ -14,6 +14,7 @@ from sage_jax.runtime.camera import to_policy_input
 from sage_jax.runtime.policy_loop import _Ensembler
 from sage_jax.runtime.recorder import PENDING, EpisodeRecorder
 from sage_jax.runtime.safety import RuntimeFault, SafetyLimits
+from runtime_fakes import bounded_test  # noqa: F401  (autouse: a hard per-test time bound)
 
 LIMITS = SafetyLimits((-1, -1, 0), (1, 1, 1), max_pos_speed=0.25, max_rot_speed=0.6)
 

@@ -59,12 +59,19 @@ def targets(dataset: Dataset) -> list[int]:
     return out
 
 
+_RECURRENCES: dict = {}
+
+
 def make_recurrence(loaded: LoadedModel):
+    """The jitted (params, images, proprio) -> stage probs program, one per model spec and sampling config."""
     model, cfg = loaded.model, loaded.sampling
     if not model.spec.use_state:
         raise ValueError(f"{loaded.workdir}: this checkpoint has no state network (model.use_state=False); "
                          f"train the auto-label model with python -m sage_jax.label train")
-    return jax.jit(lambda p, i, q: episode_recurrence(model, p, i, q, cfg)[0])
+    key = (model.spec, cfg)
+    if key not in _RECURRENCES:
+        _RECURRENCES[key] = jax.jit(lambda p, i, q: episode_recurrence(model, p, i, q, cfg)[0])
+    return _RECURRENCES[key]
 
 
 def online_probs(loaded: LoadedModel, dataset: Dataset, episodes: Sequence[int], *, batch_episodes: int = 4,

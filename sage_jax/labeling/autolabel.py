@@ -12,6 +12,7 @@ to shrink either); this module only pins the fields the roles require.
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 from sage_jax.data.dataset import Dataset
@@ -95,13 +96,22 @@ def train_autolabel(dataset_path, workdir, config, label_sources: str = "manual"
     """Train (or resume) the auto-label model on the labeled subset."""
     ds = Dataset.open(dataset_path)
     sources = {s.strip() for s in label_sources.split(",") if s.strip()}
-    n = 0
+    labeled = []
     for i in range(len(ds)):
         lab = ds.read_labels(i)
-        n += int(lab is not None and lab.source in sources and bool((lab.stage >= 0).all()))
+        if lab is not None and lab.source in sources and bool((lab.stage >= 0).all()):
+            labeled.append(ds.episode_ids[i])
+    n = len(labeled)
     if n == 0:
         raise LabelingError(f"{ds.root}: no episode is fully labeled with source in {sorted(sources)}; label some "
                             f"first (python -m sage_jax.label select / serve / import)")
+    # A workdir belongs to one labeled set: resuming it after more labeling would silently ignore them.
+    record = Path(workdir) / "labeled_episodes.json"
+    if record.exists() and json.loads(record.read_text()) != labeled:
+        raise LabelingError(f"{workdir} was trained on a different set of labeled episodes than {ds.root} has now; "
+                            f"use a new --workdir to train on the current labels")
+    record.parent.mkdir(parents=True, exist_ok=True)
+    record.write_text(json.dumps(labeled) + "\n")
     c = autolabel_config(config, dataset_path, label_sources)
     if finished(workdir, c):
         return {"workdir": str(workdir), "finished": True, "reused": True, "labeled_episodes": n}

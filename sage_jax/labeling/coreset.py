@@ -8,13 +8,15 @@ stage; `features.py`). With the cosine distance d,
 
 and b episodes are chosen greedily, each step adding the episode that makes ψ smallest.
 
-`coverage_matrix` is one jitted program that walks over blocks of episodes with
-``lax.map``, so memory is O(block · T² · N) whatever the dataset size, and never
-the full [N·T, N·T] frame-distance matrix.
+`coverage_matrix` is one jitted program that walks over blocks of frames with
+``lax.map``: memory is O(block · S) for S frames in all, never the full [S, S]
+frame-distance matrix. Episodes are concatenated in tiles of 16 frames rather than
+padded to the longest one, so unequal lengths cost little extra work.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 from typing import Sequence
 
@@ -27,58 +29,92 @@ class SelectionError(ValueError):
     """Impossible selection request (budget, episode set); nothing is written."""
 
 
-def pack_features(features: Sequence[np.ndarray], frame_stride: int = 1) -> tuple[np.ndarray, np.ndarray]:
-    """Per-episode [T_i, F] features -> padded unit vectors [N, T, F] and a frame mask [N, T]."""
-    if not features:
+TILE = 16  # frames per tile: episodes are padded to a multiple of this, not to the longest episode
+
+
+@dataclasses.dataclass(frozen=True)
+class PackedFeatures:
+    """All frames of all episodes as unit vectors, concatenated with little padding.
+
+    frames [S, F] (each episode padded to a multiple of TILE frames), mask [S] (real frames),
+    episode_tiles [N, max_tiles] (tile indices of each episode; -1 = none).
+    """
+
+    frames: np.ndarray
+    mask: np.ndarray
+    episode_tiles: np.ndarray
+
+    @property
+    def num_episodes(self) -> int:
+        return self.episode_tiles.shape[0]
+
+
+def pack_features(features: Sequence[np.ndarray], frame_stride: int = 1) -> PackedFeatures:
+    """Per-episode [T_i, F] features (every ``frame_stride``-th frame) -> `PackedFeatures`."""
+    if not len(features):
         raise SelectionError("no episodes to select from")
-    feats = [np.asarray(f, np.float32)[::max(1, frame_stride)] for f in features]
-    dim = feats[0].shape[1]
-    t_max = max(f.shape[0] for f in feats)
-    x = np.zeros((len(feats), t_max, dim), np.float32)
-    mask = np.zeros((len(feats), t_max), bool)
+    feats = [np.asarray(f, np.float32)[::max(1, int(frame_stride))] for f in features]
+    dim = feats[0].shape[-1]
     for i, f in enumerate(feats):
         if f.ndim != 2 or f.shape[1] != dim or f.shape[0] == 0:
             raise SelectionError(f"episode {i}: features have shape {f.shape}, expected [T>0, {dim}]")
+    tiles = [-(-len(f) // TILE) for f in feats]
+    frames = np.zeros((sum(tiles) * TILE, dim), np.float32)
+    mask = np.zeros(sum(tiles) * TILE, bool)
+    episode_tiles = np.full((len(feats), max(tiles)), -1, np.int32)
+    start = 0
+    for i, (f, n) in enumerate(zip(feats, tiles)):
         norm = np.linalg.norm(f, axis=-1, keepdims=True)
-        x[i, : len(f)] = f / np.maximum(norm, 1e-8)
-        mask[i, : len(f)] = True
-    return x, mask
+        frames[start * TILE:start * TILE + len(f)] = f / np.maximum(norm, 1e-8)
+        mask[start * TILE:start * TILE + len(f)] = True
+        episode_tiles[i, :n] = np.arange(start, start + n)
+        start += n
+    return PackedFeatures(frames, mask, episode_tiles)
 
 
-@functools.partial(jax.jit, static_argnames=("block",))
-def _coverage(x, mask, block: int):
-    n, t, f = x.shape
-    n_pad = -(-n // block) * block
-    xp = jnp.pad(x, ((0, n_pad - n), (0, 0), (0, 0)))
-    mp = jnp.pad(mask, ((0, n_pad - n), (0, 0)))
-    cols = x.reshape(n * t, f)
-    col_mask = mask.reshape(n * t)
+def _episode_max(per_tile, episode_tiles):
+    """[..., n_tiles] maxima per tile -> [..., N] maxima per episode (tile -1 contributes -inf)."""
+    padded = jnp.concatenate([per_tile, jnp.full(per_tile.shape[:-1] + (1,), -jnp.inf, per_tile.dtype)], -1)
+    return jnp.max(padded[..., episode_tiles], axis=-1)  # index -1 picks the -inf column
+
+
+@functools.partial(jax.jit, static_argnames=("block_frames",))
+def _coverage(frames, mask, episode_tiles, block_frames: int):
+    s, f = frames.shape
+    n_tiles = s // TILE
+    s_pad = -(-s // block_frames) * block_frames
+    rows = jnp.pad(frames, ((0, s_pad - s), (0, 0))).reshape(s_pad // block_frames, block_frames, f)
+    row_mask = jnp.pad(mask, (0, s_pad - s)).reshape(s_pad // block_frames, block_frames)
 
     def one_block(args):
-        xb, mb = args  # [block, T, F], [block, T]
-        sim = jnp.einsum("btf,cf->btc", xb, cols, preferred_element_type=jnp.float32)  # [block, T, N*T]
-        sim = jnp.where(col_mask[None, None], sim, -jnp.inf).reshape(block, t, n, t)
-        nearest = 1.0 - jnp.max(sim, axis=-1)  # min_τ d(e_t^m, e_τ^n): [block, T, N]
-        nearest = jnp.where(mb[:, :, None], nearest, -jnp.inf)
-        return jnp.max(nearest, axis=1)  # max_t: [block, N]
+        xb, mb = args  # [R, F], [R]
+        sim = jnp.dot(xb, frames.T, preferred_element_type=jnp.float32)  # [R, S]
+        sim = jnp.where(mask[None], sim, -jnp.inf)
+        tile_max = jnp.max(sim.reshape(block_frames, n_tiles, TILE), -1)  # [R, n_tiles]
+        nearest = 1.0 - _episode_max(tile_max, episode_tiles)  # min_τ d(e_t, O_n): [R, N]
+        nearest = jnp.where(mb[:, None], nearest, -jnp.inf)
+        return jnp.max(nearest.reshape(block_frames // TILE, TILE, -1), 1)  # per row tile: [R / TILE, N]
 
-    rows = (xp.reshape(n_pad // block, block, t, f), mp.reshape(n_pad // block, block, t))
-    out = jax.lax.map(one_block, rows).reshape(n_pad, n)[:n]
-    return jnp.maximum(out, 0.0)
+    per_row_tile = jax.lax.map(one_block, (rows, row_mask)).reshape(s_pad // TILE, -1)[:n_tiles]  # [n_tiles, N]
+    delta = _episode_max(per_row_tile.T, episode_tiles).T  # max_t over each row episode: [N, N]
+    return jnp.maximum(delta, 0.0)
 
 
-def coverage_matrix(features: Sequence[np.ndarray] | tuple[np.ndarray, np.ndarray], *, block: int = 0,
-                    frame_stride: int = 1, max_block_bytes: int = 256 << 20) -> np.ndarray:
+def coverage_matrix(features: Sequence[np.ndarray] | PackedFeatures, *, block_frames: int = 0,
+                    frame_stride: int = 1, max_block_bytes: int = 64 << 20) -> np.ndarray:
     """Δ [N, N] with Δ[m, n] = max_t min_τ d(e_t^m, e_τ^n) (cosine distance; Δ[m, m] = 0).
 
-    ``features`` is a list of per-episode [T_i, F] arrays (or the output of `pack_features`).
-    ``block`` episodes of rows are processed at a time (0 = as many as fit ``max_block_bytes``).
+    ``features`` is a list of per-episode [T_i, F] arrays (or `pack_features`'s output). Rows are
+    processed ``block_frames`` frames at a time (a multiple of TILE; 0 = as many as keep the
+    [block, all frames] similarity block under ``max_block_bytes``), so memory stays bounded.
     """
-    x, mask = features if isinstance(features, tuple) else pack_features(features, frame_stride)
-    n, t, _ = x.shape
-    if block <= 0:
-        block = int(max(1, min(n, max_block_bytes // max(1, 4 * t * t * n))))
-    return np.asarray(_coverage(jnp.asarray(x), jnp.asarray(mask), int(block)))
+    packed = features if isinstance(features, PackedFeatures) else pack_features(features, frame_stride)
+    s = packed.frames.shape[0]
+    if block_frames <= 0:
+        block_frames = max_block_bytes // max(1, 4 * s)
+    block_frames = int(max(TILE, min(-(-s // TILE) * TILE, block_frames // TILE * TILE)))
+    return np.asarray(_coverage(jnp.asarray(packed.frames), jnp.asarray(packed.mask),
+                                jnp.asarray(packed.episode_tiles), block_frames))
 
 
 def core_set_radius(delta: np.ndarray, selected: Sequence[int]) -> float:

@@ -19,8 +19,18 @@ from sage_jax.models.sage import encode_frames
 from sage_jax.training import images as image_ops
 
 
+_ENCODERS: dict = {}
+
+
 def make_frame_encoder(loaded: LoadedModel):
-    model, crop = loaded.model, loaded.sampling.crop
+    """The jitted (params, images, proprio) -> features program, one per model spec and crop."""
+    key = (loaded.spec, loaded.sampling.crop)
+    if key not in _ENCODERS:
+        _ENCODERS[key] = _build_encoder(loaded.model, loaded.sampling.crop)
+    return _ENCODERS[key]
+
+
+def _build_encoder(model, crop: int):
 
     @jax.jit
     def encode(params, images, proprio):  # {cam: uint8 [N, H, W, 3]}, [N, P] -> [N, F]

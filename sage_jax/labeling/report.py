@@ -2,7 +2,8 @@
 
 Per-episode frame accuracy, the number of mislabeled episodes (accuracy < 90%, as in
 the paper), the mean accuracy, and a PNG timeline per episode (ground truth, labels,
-confidence) drawn with PIL.
+confidence) drawn with PIL. Where `apply` kept the online probabilities, the report also
+scores offline smoothing (forward–backward, Viterbi) against the online recurrence.
 """
 
 from __future__ import annotations
@@ -107,6 +108,11 @@ def report(dataset: Dataset, out_dir=None, ground_truth=None, *, timelines: bool
         "auto_mean_accuracy": float(np.mean([e["accuracy"] for e in auto])) if auto else None,
         "per_episode": per_episode,
     }
+    # Where `apply` kept the online probabilities: what offline smoothing would have scored instead.
+    comparison = smoothing_comparison(dataset, [e["index"] for e in auto], ground_truth=ground_truth,
+                                      threshold=threshold)
+    if comparison["online"]["episodes"]:
+        summary["smoothing_vs_online"] = comparison
     (out_dir / "report.json").write_text(json.dumps(summary, indent=1) + "\n")
     return summary
 

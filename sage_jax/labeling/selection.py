@@ -12,7 +12,7 @@ METHODS = ("active", "random")
 
 
 def select(dataset: Dataset, budget: int, *, method: str = "active", encoder=None, seed: int = 0,
-           frame_stride: int = 2, block: int = 0, count_labeled: bool = True, write: bool = True) -> dict:
+           frame_stride: int = 2, block_frames: int = 0, count_labeled: bool = True, write: bool = True) -> dict:
     """Choose ``budget`` episodes to label. Episodes already labeled by hand count as selected
     (``count_labeled``) and are not chosen again. Validates everything before computing or writing.
 
@@ -39,7 +39,7 @@ def select(dataset: Dataset, budget: int, *, method: str = "active", encoder=Non
             from sage_jax.labeling.features import episode_frame_features
             feats = episode_frame_features(encoder, dataset)
         t1 = time.perf_counter()
-        delta = coreset.coverage_matrix(feats, block=block, frame_stride=frame_stride)
+        delta = coreset.coverage_matrix(feats, block_frames=block_frames, frame_stride=frame_stride)
         t2 = time.perf_counter()
         chosen = coreset.greedy_core_set(delta, budget, seed=seed, already=already)
         t3 = time.perf_counter()

@@ -6,8 +6,9 @@ copied), and whose ``ground_truth/`` holds the source's labels (e.g. the simulat
 ``sim`` stages). `label report` scores against ``ground_truth/``; every other step
 sees a dataset without labels, as a person with new demonstrations would.
 
-`stash_ground_truth` does the same in place (copies labels aside; `apply` later
-overwrites the non-manual ones).
+Scoring labels in place instead: copy ``labels/*.npz`` to ``<dataset>/ground_truth/``
+before relabeling (``mkdir D/ground_truth && cp D/labels/*.npz D/ground_truth/``); `apply`
+replaces every non-manual label (sim labels included), manual ones are kept.
 """
 
 from __future__ import annotations
@@ -49,19 +50,6 @@ def fork(source, out, *, exist_ok: bool = False) -> Dataset:
     tmp.write_text(json.dumps(manifest, indent=1) + "\n")
     os.replace(tmp, out / "manifest.json")  # last: a crash leaves no half-made dataset
     return Dataset.open(out)
-
-
-def stash_ground_truth(dataset: Dataset, sources: Sequence[str] = ("sim",)) -> int:
-    """Copy labels of ``sources`` to ``<dataset>/ground_truth/`` (existing copies kept). Returns the count."""
-    gt = Path(dataset.root) / GROUND_TRUTH
-    gt.mkdir(exist_ok=True)
-    n = 0
-    for i, eid in enumerate(dataset.episode_ids):
-        lab = dataset.read_labels(i)
-        if lab is not None and lab.source in sources and not (gt / f"{eid}.npz").exists():
-            shutil.copy2(Path(dataset.root) / "labels" / f"{eid}.npz", gt / f"{eid}.npz")
-            n += 1
-    return n
 
 
 def read_ground_truth(dataset: Dataset, episode: int, ground_truth=None) -> Labels | None:

@@ -12,7 +12,6 @@ Objects (policy, backend, camera, env) can be passed in, which is how tests driv
 from __future__ import annotations
 
 import dataclasses
-import json
 import signal
 import sys
 import threading

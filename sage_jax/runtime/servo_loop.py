@@ -87,7 +87,8 @@ class ServoLoop:
         return self._thread is not None and self._thread.is_alive()
 
     def _set_rt_priority(self) -> None:
-        """SCHED_FIFO for this thread only (Linux; needs root or CAP_SYS_NICE). Failure is not fatal."""
+        """SCHED_FIFO for this thread and the backend's client I/O threads (Linux; needs root or
+        CAP_SYS_NICE). Failure is not fatal (rt_status says what happened)."""
         if self.rt_priority <= 0:
             return
         try:
@@ -95,6 +96,13 @@ class ServoLoop:
             self.rt_status = f"SCHED_FIFO {self.rt_priority}"
         except (AttributeError, OSError) as e:
             self.rt_status = f"not set ({e})"
+            return
+        # the robot client's own I/O threads (ur_rtde's receive threads): servoL waits on them
+        for tid in getattr(self.backend, "client_thread_ids", []):
+            try:
+                os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(self.rt_priority))
+            except OSError:
+                pass
 
     def _run(self) -> None:
         backend, sup, dt = self.backend, self.supervisor, self.dt

@@ -6,6 +6,18 @@
     obs = env.reset(seed=0)
     res = env.step(expert.act(obs))
 
+Tasks (DESIGN §6), each with ground-truth stages and a wrong-order failure that ends the trial:
+
+- ``push_buttons`` press_yellow -> press_pink -> press_blue; buttons spring back and look the
+  same pressed and unpressed (``:distracting`` adds a grey button);
+- ``sort_blocks`` red_1 -> blue_1 -> red_2 -> blue_2 into a bin that hides what it holds
+  (``:distracting`` adds yellow and green blocks; ``:endless`` restocks, up to 50 grasps);
+- ``wipe_dish`` grab_cloth -> dip_cloth -> wipe_dish; wet cloth looks like dry
+  (``:distracting`` adds yellow and green blocks).
+
+The arm is kinematic (TCP targets tracked at capped speed through UR5 DH IK), objects are
+mocap bodies moved by the task logic, grasping attaches the object when the closing
+fingers reach it; MuJoCo computes poses and renders the wrist camera at the control rate.
 Importing this package is cheap: MuJoCo loads on the first `make_env`.
 """
 

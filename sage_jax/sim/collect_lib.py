@@ -20,6 +20,7 @@ from typing import Callable
 import numpy as np
 
 from sage_jax.data.dataset import Dataset, Labels
+from sage_jax.sim import scene
 from sage_jax.sim.registry import parse_task
 
 MAX_ATTEMPTS = 5
@@ -73,7 +74,9 @@ def _open_or_create(out: Path, task: str, variant, image_size: int, boundary: st
     return Dataset.create(out, task=task, fps=env_spec.fps, stage_names=env_spec.stage_names,
                           cameras={k: v[:2] for k, v in env_spec.cameras.items()},
                           proprio_dim=env_spec.proprio_dim, action_dim=env_spec.action_dim,
-                          metadata={**wanted, "source": "sim", "collector": "sage_jax.sim.collect_lib"})
+                          metadata={**wanted, "source": "sim", "collector": "sage_jax.sim.collect_lib",
+                                    "camera_intrinsics": {"camera0": {"fovy_deg": scene.CAMERA_FOVY,
+                                                                      "mount": "wrist"}}})
 
 
 def collect(task: str, episodes: int, out, workers: int = 2, image_size: int = 96,

@@ -14,6 +14,7 @@ Facts this module relies on (``shared/reference/ur_rtde_runtime.md``):
 
 from __future__ import annotations
 
+import os
 import threading
 import time
 from typing import Callable, Optional
@@ -61,6 +62,33 @@ def _ur_rtde_interfaces(host: str, frequency: float, control: bool):
     return c, r, io
 
 
+# RTDEIOInterface objects whose disconnect failed (connection gone): ur_rtde 1.6.5's destructor then
+# writes to the dead socket and throws, which aborts the process (std::terminate).  They are kept
+# alive here; release_dead_interfaces() closes them once the controller is reachable again, and the
+# CLI leaves with os._exit if any remain.
+_DEAD_IO: list = []
+
+
+def release_dead_interfaces() -> int:
+    """Reconnect-and-disconnect the IO interfaces whose disconnect failed; returns how many remain."""
+    for io in list(_DEAD_IO):
+        try:
+            if io.reconnect():
+                io.disconnect()
+            if not io.isConnected():
+                _DEAD_IO.remove(io)
+        except Exception:
+            pass
+    return len(_DEAD_IO)
+
+
+def _thread_ids() -> set:
+    try:
+        return {int(t) for t in os.listdir("/proc/self/task")}
+    except OSError:
+        return set()
+
+
 class UR5Backend:
     """A UR arm through ur_rtde. ``interfaces(host, frequency, control) -> (c, r, io)`` is injectable."""
 
@@ -91,6 +119,7 @@ class UR5Backend:
         self._shut = False
         self.stop_ack: Optional[bool] = None
         self.pacing_note = ""
+        self.client_thread_ids: list[int] = []
 
     # ------------------------------------------------------------------ connection
     def connect(self) -> None:
@@ -104,6 +133,7 @@ class UR5Backend:
             except BaseException as e:  # noqa: BLE001 -- handed to the caller
                 box["error"] = e
 
+        tids_before = _thread_ids()
         th = threading.Thread(target=build, name="ur5-connect", daemon=True)
         th.start()
         th.join(self.connect_timeout)
@@ -117,6 +147,8 @@ class UR5Backend:
                                    f"--robot_ip {self.host}: could not connect through ur_rtde: {e}") from e
             raise e
         self.c, self.r, self.io = box["ifaces"]
+        # ur_rtde's own receive threads (C++), started by the constructors; --rt_priority raises them too
+        self.client_thread_ids = sorted(_thread_ids() - tids_before - {th.native_id})
         if self.servo_frequency <= 0:
             self.servo_frequency = self._controller_frequency()
         self._pacer = MonotonicPacer(self.servo_frequency)
@@ -267,6 +299,8 @@ class UR5Backend:
                 done.append(f"{what}={res}" if res is not None else what)
             except Exception as e:  # keep going: everything must be attempted
                 done.append(f"{what} failed: {e}")
+                if what == "io.disconnect":
+                    _DEAD_IO.append(self.io)
         return done
 
     def task_status(self) -> Optional[TaskStatus]:

@@ -1,0 +1,57 @@
+"""Lay out the results of launch/paper_table.sh like the paper's tables (Markdown on stdout).
+
+    python launch/paper_table.py results/paper > RESULTS.md
+"""
+
+import json
+import sys
+from pathlib import Path
+
+METHODS = (("sage", "SAGE"), ("dp", "Diffusion Policy"))
+PAPER_DP_LAST = {"sort_blocks": 0.25, "push_buttons": 0.40, "wipe_dish": 0.35}
+
+
+def load(path):
+    p = Path(path) / "results.json"
+    return json.loads(p.read_text()) if p.exists() else None
+
+
+def main(out):
+    out = Path(out)
+    lines = ["# Simulation results (launch/paper_table.sh)", "",
+             "Per-stage cumulative success: the share of trials that completed stages 1..i in order "
+             "(20 trials per cell unless noted).", ""]
+    for task in ("push_buttons", "sort_blocks", "wipe_dish"):
+        for variant in ("standard", "distracting"):
+            rows = [(label, load(out / "eval" / f"{task}_{m}_{variant}")) for m, label in METHODS]
+            if not any(r for _, r in rows):
+                continue
+            names = next(r for _, r in rows if r)["stage_names"]
+            lines += [f"## {task} ({variant})", "", "| method | " + " | ".join(names) + " | trials |",
+                      "|---|" + "---|" * (len(names) + 1)]
+            for label, r in rows:
+                if r is None:
+                    lines.append(f"| {label} | " + " | ".join("—" for _ in names) + " | not run |")
+                else:
+                    cs = r["cumulative_success"]
+                    vals = [cs[n] if isinstance(cs, dict) else cs[i] for i, n in enumerate(names)]
+                    lines.append(f"| {label} | " + " | ".join(f"{float(v):.2f}" for v in vals) + f" | {r['trials']} |")
+            if variant == "standard":
+                lines.append(f"\nPaper's Diffusion Policy at the last stage: {PAPER_DP_LAST[task]:.2f}.")
+            lines.append("")
+    rows = [(label, load(out / "eval" / f"sort_blocks_{m}_endless")) for m, label in METHODS]
+    if any(r for _, r in rows):
+        lines += ["## sort_blocks endless (consecutive correct grasps, goal 50)", "", "| method | per trial | mean |",
+                  "|---|---|---|"]
+        for label, r in rows:
+            if r:
+                lines.append(f"| {label} | {r['endless']['correct_grasps']} | {r['endless']['mean']:.1f} |")
+        lines.append("")
+    lines += ["## Training time", "", "| run | seconds (last sitting) |", "|---|---|"]
+    for p in sorted((out / "runs").glob("*/TRAIN_SECONDS_LAST_SITTING")):
+        lines.append(f"| {p.parent.name} | {p.read_text().strip()} |")
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main(sys.argv[1] if len(sys.argv) > 1 else "results/paper")

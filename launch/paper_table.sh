@@ -1,0 +1,57 @@
+#!/usr/bin/env bash
+# The paper's simulation tables: for push_buttons, sort_blocks and wipe_dish, collect 150 demonstrations,
+# train SAGE and the Diffusion Policy baseline (model.use_state=False) with configs/sim_cpu.py, evaluate 20
+# trials on the standard and the distracting variant, run the endless sort_blocks protocol (3 trials), and
+# write RESULTS.md. It takes hours on a CPU, so every step is skipped when its result exists: rerun the same
+# command to continue where it stopped. It prints where it stands before each step.
+#   bash launch/paper_table.sh [OUT]        (default results/paper; CONFIG=configs/sim_gpu.py on a GPU)
+set -euo pipefail
+cd "$(dirname "$0")/.."
+bash launch/setup.sh
+export MUJOCO_GL=${MUJOCO_GL:-egl} PYOPENGL_PLATFORM=${PYOPENGL_PLATFORM:-egl}
+PY=.venv/bin/python
+OUT=${1:-results/paper}
+CONFIG=${CONFIG:-configs/sim_cpu.py}
+IMAGE_SIZE=${IMAGE_SIZE:-64}
+EPISODES=${EPISODES:-150}
+TRIALS=${TRIALS:-20}
+TASKS=${TASKS:-"push_buttons sort_blocks wipe_dish"}
+mkdir -p "$OUT"
+say() { echo "[paper_table $(date +%H:%M:%S)] $*"; }
+
+for task in $TASKS; do
+  data="$OUT/data/$task"
+  say "$task: dataset ($EPISODES episodes) -> $data"
+  $PY -m sage_jax.collect --task "$task" --episodes "$EPISODES" --image_size "$IMAGE_SIZE" --out "$data"
+  for method in sage dp; do
+    run="$OUT/runs/${task}_$method"
+    flag=$([ "$method" = dp ] && echo "--config.model.use_state=False" || echo "")
+    if [ -f "$run/offline_eval.json" ] || [ -f "$run/TRAINED" ]; then
+      say "$task/$method: trained (skip)"
+    else
+      say "$task/$method: training -> $run (resumes from its last checkpoint)"
+      start=$(date +%s)
+      $PY -m sage_jax.train --config "$CONFIG" --workdir "$run" --config.dataset="$data" $flag
+      echo "$(( $(date +%s) - start ))" > "$run/TRAIN_SECONDS_LAST_SITTING"
+      touch "$run/TRAINED"
+    fi
+    for variant in standard distracting; do
+      name=$([ "$variant" = standard ] && echo "$task" || echo "$task:distracting")
+      dest="$OUT/eval/${task}_${method}_${variant}"
+      if [ -f "$dest/results.json" ]; then say "$name/$method: evaluated (skip)"; continue; fi
+      say "$name/$method: $TRIALS trials -> $dest"
+      $PY -m sage_jax.evaluate --checkpoint "$run" --task "$name" --trials "$TRIALS" --out "$dest"
+    done
+    if [ "$task" = sort_blocks ]; then
+      dest="$OUT/eval/sort_blocks_${method}_endless"
+      if [ -f "$dest/results.json" ]; then say "endless/$method: evaluated (skip)"
+      else
+        say "endless/$method: 3 trials -> $dest"
+        $PY -m sage_jax.evaluate --checkpoint "$run" --task sort_blocks --endless --trials 3 --out "$dest"
+      fi
+    fi
+  done
+done
+$PY launch/paper_table.py "$OUT" > RESULTS.md
+say "wrote RESULTS.md"
+cat RESULTS.md

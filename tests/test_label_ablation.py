@@ -1,0 +1,50 @@
+"""The labeling ablation driver: its cell grid, resumability and tables (the runs themselves are
+exercised by `TINY=1 launch/ablation_labeling.sh`)."""
+
+import importlib.util
+import json
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def driver():
+    spec = importlib.util.spec_from_file_location("ablation_labeling", ROOT / "launch" / "ablation_labeling.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_cells_cover_the_grid_and_the_sweep_once(driver):
+    cells = driver.cells([2, 5, 10, 20, 40], [0, 0.1, 0.3, 1, 1.7, 2.3], 20, 1.0)
+    names = [c[0] for c in cells]
+    assert len(names) == len(set(names)) == 5 * 2 * 2 + 4  # δ = 0 and 1 at b = 20 are grid cells already
+    assert ("active_d1_b20", "active", 1.0, 20) in cells and ("active_d2.3_b20", "active", 2.3, 20) in cells
+    assert ("random_d0_b40", "random", 0.0, 40) in cells
+
+
+def test_finished_cells_are_skipped(driver, tmp_path):
+    cell = tmp_path / "cells" / "active_d1_b2"
+    cell.mkdir(parents=True)
+    done = {"cell": "active_d1_b2", "selection": "active", "delta_s": 1.0, "budget": 2, "mislabeled_episodes": 1,
+            "mean_accuracy": 0.95}
+    (cell / "result.json").write_text(json.dumps(done))
+    # no dataset, config or coverage: anything but the skip would fail
+    assert driver.run_cell("active_d1_b2", "active", 1.0, 2, source=None, out=tmp_path, config=None,
+                           coverage=None, seed=0, switch_prob=0.05) == done
+
+
+def test_tables_markdown_and_figure(driver, tmp_path):
+    results = [{"selection": s, "delta_s": d, "budget": b, "mislabeled_episodes": m, "mean_accuracy": 0.9 + 0.01 * m}
+               for m, (s, d, b) in enumerate([("active", 1.0, 2), ("active", 0.0, 2), ("random", 1.0, 2),
+                                               ("random", 0.0, 2), ("active", 1.0, 5), ("active", 0.3, 5)])]
+    tab = driver.tables(results, [2, 5], [0.3, 1.0], 5, 1.0)
+    assert tab["grid"]["active+soft"]["mislabeled_episodes"] == [0, 4]
+    assert tab["grid"]["random+hard"]["mislabeled_episodes"] == [3, None]
+    assert tab["delta_sweep"]["mean_accuracy"] == [pytest.approx(0.95), pytest.approx(0.94)]
+    assert "| active+soft | 0 / 90.00% | 4 / 94.00% |" in driver.markdown(tab)
+    driver.figure(tab, tmp_path / "fig.png")
+    assert (tmp_path / "fig.png").stat().st_size > 1000
