@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import sys
 import time
 from pathlib import Path
@@ -31,7 +32,7 @@ _DELTAS = flags.DEFINE_list("deltas", ["0", "0.1", "0.3", "1", "1.7", "2.3"], "�
 _SWEEP_BUDGET = flags.DEFINE_integer("sweep_budget", 20, "budget of the δ sweep")
 _SOFT_DELTA = flags.DEFINE_float("soft_delta", 1.0, "δ (seconds) of the 'soft' cells")
 _SEED = flags.DEFINE_integer("seed", 0, "selection seed (random cells, tie-breaks)")
-_FRAME_STRIDE = flags.DEFINE_integer("frame_stride", 2, "core-set coverage frame stride")
+_FRAME_STRIDE = flags.DEFINE_integer("frame_stride", 1, "core-set coverage frame stride (1 = every frame)")
 _SWITCH = flags.DEFINE_float("switch_prob", 0.05, "smoothing prior's per-frame advance probability")
 _CONFIG = config_flags.DEFINE_config_file("config", "configs/autolabel.py", "auto-label model config",
                                           lock_config=False)
@@ -90,24 +91,36 @@ def encoder_coverage(dataset_path, out: Path, encoder_config, frame_stride: int)
 
 
 def run_cell(name, sel, delta_s, budget, *, source, out: Path, config, coverage, seed, switch_prob) -> dict:
+    from sage_jax.data.dataset import Dataset
     from sage_jax.labeling import autolabel, coreset
     from sage_jax.labeling.apply import apply_labels
     from sage_jax.labeling.boundaries import import_boundaries
     from sage_jax.labeling.model_io import load_model
     from sage_jax.labeling.report import report, smoothing_comparison
-    from sage_jax.labeling.workspace import fork, ground_truth_boundaries, write_selection
+    from sage_jax.labeling.workspace import fork, ground_truth_boundaries, manual_episodes, write_selection
     cell = out / "cells" / name
     result_path = cell / "result.json"
     if result_path.exists():
         logging.info("cell %s: done, skipped", name)
         return json.loads(result_path.read_text())
-    cell.mkdir(parents=True, exist_ok=True)
     t0 = time.time()
-    ws = fork(source, cell / "workspace", exist_ok=True)
+    n_episodes = len(Dataset.open(source))
     if sel == "active":
         chosen = coreset.greedy_core_set(coverage, budget, seed=seed)
     else:
-        chosen = coreset.random_selection(len(ws), budget, seed=seed)
+        chosen = coreset.random_selection(n_episodes, budget, seed=seed)
+    # Resume only a cell begun with the same selection; otherwise (other seed, stride, encoder) start it over.
+    record = cell / "selection.json"
+    old_ws = cell / "workspace"
+    stale = record.exists() and json.loads(record.read_text()) != chosen
+    if not stale and (old_ws / "manifest.json").exists():
+        stale = manual_episodes(Dataset.open(old_ws)) != sorted(chosen)  # also a cell begun without the record
+    if stale:
+        logging.warning("cell %s: selection changed since it was started; starting it over", name)
+        shutil.rmtree(cell)
+    cell.mkdir(parents=True, exist_ok=True)
+    _write_json(record, chosen)
+    ws = fork(source, cell / "workspace", exist_ok=True)
     write_selection(ws, chosen, {"method": sel, "budget": budget, "seed": seed})
     boundary_file = cell / "boundaries.json"
     _write_json(boundary_file, ground_truth_boundaries(ws, chosen))  # the oracle annotator
@@ -143,7 +156,10 @@ def tables(results, budgets, deltas, sweep_budget, soft_delta) -> dict:
     sweep = {"delta_s": list(deltas), "budget": sweep_budget,
              "mislabeled_episodes": [r["mislabeled_episodes"] if r else None for r in sweep_rows],
              "mean_accuracy": [r["mean_accuracy"] if r else None for r in sweep_rows]}
-    return {"budgets": list(budgets), "grid": grid, "delta_sweep": sweep}
+    # offline smoothing vs the online recurrence, auto-labeled episodes only (see labeling/smoothing.py)
+    smoothing = {r["cell"]: {k: v["mean_accuracy"] for k, v in r.get("smoothing", {}).items()}
+                 for r in results if "cell" in r}
+    return {"budgets": list(budgets), "grid": grid, "delta_sweep": sweep, "smoothing_auto_accuracy": smoothing}
 
 
 def figure(tab, path: Path) -> None:
@@ -158,7 +174,7 @@ def figure(tab, path: Path) -> None:
     lo = min(all_acc + [a for a in sw_acc if a is not None])
     panels = [
         line_panel("mislabeled episodes (acc < 90%) vs budget b", tab["budgets"], mis, y_min=0,
-                   y_max=max(all_mis)),
+                   y_max=4 * -(-max(all_mis) // 4)),  # a multiple of 4: integer ticks
         line_panel("mean frame accuracy (%) vs budget b", tab["budgets"], acc, y_min=max(0.0, lo - 2), y_max=100,
                    y_fmt="{:.1f}"),
         line_panel(f"active + soft, b={sw['budget']}: accuracy (%) vs delta (s)", sw["delta_s"],
@@ -179,6 +195,14 @@ def markdown(tab) -> str:
               "| δ (s) | " + " | ".join(str(d) for d in sw["delta_s"]) + " |", "|---|" + "---|" * len(sw["delta_s"]),
               "| | " + " | ".join("-" if m is None else f"{m} / {100 * a:.2f}%"
                                   for m, a in zip(sw["mislabeled_episodes"], sw["mean_accuracy"])) + " |"]
+    sm = tab.get("smoothing_auto_accuracy", {})
+    methods = sorted({k for v in sm.values() for k in v}, key=lambda k: (k != "online", k))
+    if methods:
+        lines += ["", "mean accuracy of the auto-labeled episodes: online recurrence vs offline smoothing", "",
+                  "| cell | " + " | ".join(methods) + " |", "|---|" + "---|" * len(methods)]
+        for cell, v in sm.items():
+            lines.append(f"| {cell} | " + " | ".join("-" if v.get(m) is None else f"{100 * v[m]:.2f}%"
+                                                     for m in methods) + " |")
     return "\n".join(lines)
 
 

@@ -29,7 +29,7 @@ _OUT = flags.DEFINE_string("out", None, "fork: the new workspace; report: output
 _BUDGET = flags.DEFINE_integer("budget", None, "select: number of episodes to label")
 _METHOD = flags.DEFINE_enum("method", "active", ["active", "random"], "select: core-set or uniform random")
 _SEED = flags.DEFINE_integer("seed", 0, "select: seed (tie-breaks, random selection)")
-_FRAME_STRIDE = flags.DEFINE_integer("frame_stride", 2, "select: use every n-th frame in the coverage (1 = all)")
+_FRAME_STRIDE = flags.DEFINE_integer("frame_stride", 1, "select: use every n-th frame in the coverage (1 = all)")
 _ENCODER_WORKDIR = flags.DEFINE_string("encoder_workdir", None, "select: workdir of the diffusion-only encoder "
                                        "(default <dataset>/labeling/encoder; trained there first if it has no "
                                        "checkpoint)")
@@ -40,8 +40,10 @@ _CONFIG = config_flags.DEFINE_config_file("config", None, "train: config (defaul
 _WORKDIR = flags.DEFINE_string("workdir", None, "train/apply: workdir of the auto-label model")
 _LABEL_SOURCES = flags.DEFINE_string("label_sources", "manual", "train: label sources to learn from")
 _BOUNDARIES = flags.DEFINE_string("boundaries", None, "import: CSV (episode,frame,stage) or JSON boundary file")
-_SMOOTHING = flags.DEFINE_enum("smoothing", "none", ["none", "forward_backward", "viterbi"],
-                               "apply: offline smoothing over the whole episode")
+_SMOOTHING = flags.DEFINE_enum("smoothing", "none", ["none", "forward_backward", "viterbi", "io_forward_backward",
+                                                     "io_viterbi"],
+                               "apply: offline smoothing over the whole episode (io_: the network's own "
+                               "transitions as an input-output HMM)")
 _PRIOR = flags.DEFINE_enum("stage_prior", "left_to_right", ["left_to_right", "cycle"],
                            "apply: smoothing prior (stages only advance, or follow the task's cycle)")
 _SWITCH = flags.DEFINE_float("switch_prob", 0.05, "apply: smoothing prior's per-frame stage-advance probability")
@@ -68,8 +70,7 @@ def _default_config(arg=None):
     spec = importlib.util.spec_from_file_location("labeling_autolabel_config", path)
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
-    config = mod.get_config(arg)
-    return config
+    return mod.get_config(arg)
 
 
 def _open(verb):
@@ -97,8 +98,9 @@ def run(verb: str) -> dict | None:
             if not 1 <= budget <= free:  # fail before training anything
                 raise SelectionError(f"--budget={budget}: expected 1..{free} ({len(ds)} episodes in {ds.root}, "
                                      f"{len(ds) - free} already labeled by hand)")
-            if not autolabel.has_checkpoint(workdir):
-                print(f"training the core-set encoder in {workdir} (diffusion loss only)", flush=True)
+            # An existing encoder is used as is, unless --encoder_config asks to (resume) training it.
+            if _ENCODER_CONFIG.value is not None or not autolabel.has_checkpoint(workdir):
+                print(f"core-set encoder (diffusion loss only) in {workdir}", flush=True)
                 autolabel.train_encoder(ds.root, workdir, _ENCODER_CONFIG.value or _default_config("encoder"))
             encoder = load_model(workdir)
         info = select(ds, budget, method=_METHOD.value, encoder=encoder, seed=_SEED.value,

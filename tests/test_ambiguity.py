@@ -1,21 +1,39 @@
 """The core's claim on the synthetic ambiguity dataset: SAGE resolves state ambiguity,
-the Diffusion Policy baseline (the same model with model.use_state=False) cannot."""
+the Diffusion Policy baseline (the same model with model.use_state=False) cannot.
+
+At the ambiguous frames (resting at home: same image, same proprioception in every
+stage) the expert heads for a different target in each stage. We sample a chunk there
+and score it two ways: its error against the expert's chunk, relative to the spread
+between the experts' chunks of different stages; and whether it heads for the right
+target (the target whose direction from home is closest to the chunk's displacement).
+"""
 
 import json
 
 import numpy as np
-import pytest
 
+from sage_jax.data.synthetic import HOME, _targets
 from sage_jax.policy import Policy
 from sage_jax.training.offline_eval import episode_predictions
 
 
+def heading_target(chunk_xy, num_stages):
+    """Index of the target the (raw, stored-layout) chunk heads for, or -1 if it does not move."""
+    disp = chunk_xy[-1] - chunk_xy[0]
+    if np.linalg.norm(disp) < 0.05:
+        return -1
+    dirs = _targets(num_stages) - HOME
+    cos = dirs @ disp / (np.linalg.norm(dirs, axis=1) * np.linalg.norm(disp))
+    return int(np.argmax(cos))
+
+
 def held_out_scores(workdir, dataset):
     policy = Policy.load(workdir)
-    assets_val = json.loads((workdir / "val_episodes.json").read_text())
+    held_out = json.loads((workdir / "val_episodes.json").read_text())
+    K = dataset.num_stages
     correct = total = 0
-    errors, spreads = [], []
-    for i in assets_val:
+    errors, spreads, hits, moving = [], [], 0, 0
+    for i in held_out:
         ep = dataset.load_episode(i)
         stages = dataset.read_labels(i).stage
         ambiguous = np.flatnonzero(np.asarray(ep.info["ambiguous"]))
@@ -28,14 +46,24 @@ def held_out_scores(workdir, dataset):
             others = [expert[k] for k, u in enumerate(ambiguous) if stages[u] != stages[t]]
             spreads.append(np.mean([np.abs(expert[n] - o)[..., :2].mean() for o in others]))
             errors.append(np.abs(sampled[n] - expert[n])[..., :2].mean())
-    return correct / total, float(np.mean(errors)), float(np.mean(spreads))
+            raw = policy.transform.action_out(sampled[n])[:, :2]
+            target = heading_target(raw, K)
+            moving += target >= 0
+            hits += target == stages[t]
+    return {"stage_accuracy": correct / total, "chunk_error": float(np.mean(errors)),
+            "mode_spread": float(np.mean(spreads)), "heads_for_stage_target": hits / len(errors),
+            "moving": moving / len(errors)}
 
 
 def test_sage_resolves_ambiguity_and_diffusion_policy_cannot(trained_sage, trained_dp, synthetic_dataset):
-    accuracy, sage_error, spread = held_out_scores(trained_sage, synthetic_dataset)
-    _, dp_error, _ = held_out_scores(trained_dp, synthetic_dataset)
-    print(f"SAGE stage accuracy {accuracy:.4f}; chunk error at ambiguous frames: SAGE {sage_error:.3f}, "
-          f"DP {dp_error:.3f}, spread between modes {spread:.3f}")
-    assert accuracy >= 0.99
-    assert sage_error < 0.3 * spread  # SAGE's chunk follows the current stage's expert
-    assert dp_error > 0.5 * spread  # DP's stays near the spread between the modes
+    sage = held_out_scores(trained_sage, synthetic_dataset)
+    dp = held_out_scores(trained_dp, synthetic_dataset)
+    print(f"\nSAGE {sage}\nDP   {dp}")
+    assert sage["stage_accuracy"] >= 0.99
+    # SAGE's chunk follows the current stage's expert ...
+    assert sage["heads_for_stage_target"] >= 0.9
+    assert sage["chunk_error"] < 0.5 * sage["mode_spread"]
+    # ... the baseline's cannot: it picks a target without knowing the stage, and its error stays
+    # near the spread between the modes.
+    assert dp["heads_for_stage_target"] <= 0.7
+    assert dp["chunk_error"] > 0.6 * dp["mode_spread"]

@@ -58,7 +58,8 @@ def test_select_import_train_apply_report(tmp_path):
     for i in others:
         lab = ws.read_labels(i)
         assert lab.source == "auto" and lab.stage.shape == (ws.lengths[i],)
-        assert ((lab.stage >= 0) & (lab.stage < 3)).all() and (0 <= lab.confidence).all() and (lab.confidence <= 1).all()
+        assert ((lab.stage >= 0) & (lab.stage < 3)).all()
+        assert (0 <= lab.confidence).all() and (lab.confidence <= 1).all()
         assert load_probs(ws, i).shape == (ws.lengths[i], 3)
     # manual labels are never overwritten, even when asked for explicitly
     res = apply_labels(loaded, ws, episodes=chosen + others[:1], smoothing_method="viterbi",

@@ -11,7 +11,7 @@ from sage_jax.labeling.selection import select
 from sage_jax.labeling.server import LabelingServer
 
 from label_helpers import tiny_workspace
-from webdriver import Browser, find_chromium
+from label_webdriver import Browser, find_chromium
 
 
 @pytest.fixture

@@ -5,7 +5,8 @@ Episodes are grouped by length into batches and edge-padded to a length bucket
 (`offline_eval.pad_to_bucket`), so a few compiled programs cover any dataset. Online
 stage probabilities are kept beside the labels (``labeling/probs/<id>.npz``) so
 smoothing can be compared with the online recurrence without rerunning the model.
-Manual labels are never overwritten (`Dataset.write_labels`).
+Manual labels are never overwritten (`Dataset.write_labels`). With ``smoothing_method`` the
+labels come from an offline pass over the whole episode (`smoothing`).
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ import numpy as np
 
 from sage_jax.data.dataset import Dataset, Labels
 from sage_jax.inference import episode_recurrence
+from sage_jax.models.sage import transition_fn
 from sage_jax.labeling import smoothing
 from sage_jax.labeling.model_io import LoadedModel
 from sage_jax.training.offline_eval import bucket, pad_to_bucket
@@ -70,13 +72,29 @@ def make_recurrence(loaded: LoadedModel):
                          f"train the auto-label model with python -m sage_jax.label train")
     key = (model.spec, cfg)
     if key not in _RECURRENCES:
-        _RECURRENCES[key] = jax.jit(lambda p, i, q: episode_recurrence(model, p, i, q, cfg)[0])
+        _RECURRENCES[key] = jax.jit(lambda p, i, q: _probs_and_transitions(model, p, i, q, cfg))
     return _RECURRENCES[key]
+
+
+def _probs_and_transitions(model, params, images, proprio, cfg):
+    """Online ŝ [B, T, K] and the network's conditional transitions P(s_t = j | s_{t-1} = i, e_t)
+    [B, T, K, K] (for the io_ smoothers; K extra evaluations of the small state network per frame)."""
+    probs, _, e = episode_recurrence(model, params, images, proprio, cfg)
+    b, t, d = e.shape
+    k = model.spec.num_stages
+    step = transition_fn(model, params)
+
+    def from_stage(onehot):
+        _, logits = step(jnp.broadcast_to(onehot, (b * t, k)), e.reshape(b * t, d))
+        return jax.nn.softmax(logits, -1).reshape(b, t, k)
+
+    trans = jax.vmap(from_stage)(jnp.eye(k))  # [K(prev), B, T, K(next)]
+    return probs, jnp.moveaxis(trans, 0, 2)
 
 
 def online_probs(loaded: LoadedModel, dataset: Dataset, episodes: Sequence[int], *, batch_episodes: int = 4,
                  bucket_multiple: int = 64, recurrence=None, timings: dict | None = None):
-    """Yield (episode index, stage probs [T, K]) from the free-running recurrence."""
+    """Yield (episode index, stage probs [T, K], transitions [T, K, K]) from the free-running recurrence."""
     run = recurrence or make_recurrence(loaded)
     cams = loaded.spec.cameras
     order = sorted(episodes, key=lambda i: dataset.lengths[i])
@@ -92,7 +110,8 @@ def online_probs(loaded: LoadedModel, dataset: Dataset, episodes: Sequence[int],
         images = {c: np.stack([pad_to_bucket(np.asarray(e.rgb[c]), tb) for e in rows]) for c in cams}
         proprio = np.stack([pad_to_bucket(loaded.transform.proprio_in(e.proprio), tb) for e in rows])
         t0 = time.perf_counter()
-        probs = np.asarray(run(loaded.params, {c: jnp.asarray(v) for c, v in images.items()}, jnp.asarray(proprio)))
+        probs, trans = run(loaded.params, {c: jnp.asarray(v) for c, v in images.items()}, jnp.asarray(proprio))
+        probs, trans = np.asarray(probs), np.asarray(trans)
         dt = time.perf_counter() - t0
         n = sum(e.length for e in eps)
         timings["frames"] += n
@@ -101,22 +120,24 @@ def online_probs(loaded: LoadedModel, dataset: Dataset, episodes: Sequence[int],
             timings["warm_frames"] += n
             timings["warm_seconds"] += dt
         seen_shapes.add(tb)
-        for i, e, p in zip(group, eps, probs):
-            yield int(i), p[: e.length]
+        for i, e, p, tr in zip(group, eps, probs, trans):
+            yield int(i), p[: e.length], tr[: e.length]
 
 
-def save_probs(dataset: Dataset, i: int, probs: np.ndarray) -> None:
+def save_probs(dataset: Dataset, i: int, probs: np.ndarray, transitions: np.ndarray) -> None:
     d = Path(dataset.root) / "labeling" / "probs"
     d.mkdir(parents=True, exist_ok=True)
-    np.savez(d / f"{dataset.episode_ids[i]}.npz", probs=probs.astype(np.float32))
+    np.savez(d / f"{dataset.episode_ids[i]}.npz", probs=probs.astype(np.float32),
+             transitions=transitions.astype(np.float32))
 
 
-def load_probs(dataset: Dataset, i: int) -> np.ndarray | None:
+def load_probs(dataset: Dataset, i: int, key: str = "probs") -> np.ndarray | None:
+    """What `apply` kept for episode i: ``probs`` [T, K] or ``transitions`` [T, K, K]."""
     path = Path(dataset.root) / "labeling" / "probs" / f"{dataset.episode_ids[i]}.npz"
     if not path.exists():
         return None
     with np.load(path, allow_pickle=False) as z:
-        return z["probs"]
+        return z[key] if key in z.files else None
 
 
 def apply_labels(loaded: LoadedModel, dataset: Dataset, episodes: Sequence[int] | None = None, *,
@@ -130,13 +151,13 @@ def apply_labels(loaded: LoadedModel, dataset: Dataset, episodes: Sequence[int] 
     episodes = targets(dataset) if episodes is None else [dataset.index_of(i) for i in episodes]
     timings: dict = {}
     written, skipped = [], []
-    for i, probs in online_probs(loaded, dataset, episodes, batch_episodes=batch_episodes, timings=timings):
+    for i, probs, trans in online_probs(loaded, dataset, episodes, batch_episodes=batch_episodes, timings=timings):
         stage, conf = smoothing.smooth(probs, smoothing_method, stage_prior, switch_prob,
-                                       loaded.sampling.initial_stage)
+                                       loaded.sampling.initial_stage, trans)
         if dataset.write_labels(i, Labels(stage.astype(np.int32), "auto", conf.astype(np.float32))):
             written.append(i)
             if keep_probs:
-                save_probs(dataset, i, probs)
+                save_probs(dataset, i, probs, trans)
         else:
             skipped.append(i)
     return ApplyResult(sorted(written), sorted(skipped), int(timings.get("frames", 0)),

@@ -69,7 +69,8 @@ def _stage_id(value, stage_names: Sequence[str], where: str) -> int:
     try:
         return int(text)
     except ValueError:
-        raise BoundaryError(f"{where}: stage {value!r} is neither an integer id nor one of {list(stage_names)}") from None
+        raise BoundaryError(f"{where}: stage {value!r} is neither an integer id nor one of "
+                            f"{list(stage_names)}") from None
 
 
 def _frame(value, where: str) -> int:

@@ -117,10 +117,12 @@ def report(dataset: Dataset, out_dir=None, ground_truth=None, *, timelines: bool
     return summary
 
 
-def smoothing_comparison(dataset: Dataset, episodes, methods=(("none", "left_to_right"),
-                                                              ("forward_backward", "left_to_right"),
-                                                              ("viterbi", "left_to_right"),
-                                                              ("viterbi", "cycle")),
+DEFAULT_COMPARISON = (("none", "left_to_right"), ("forward_backward", "left_to_right"),
+                      ("viterbi", "left_to_right"), ("viterbi", "cycle"), ("io_forward_backward", "left_to_right"),
+                      ("io_viterbi", "left_to_right"), ("io_viterbi", "cycle"))
+
+
+def smoothing_comparison(dataset: Dataset, episodes, methods=DEFAULT_COMPARISON,
                          switch_prob: float = 0.05, ground_truth=None, initial_stage: int = 0,
                          threshold: float = MISLABELED_BELOW) -> dict:
     """Accuracy of the online recurrence vs offline smoothing, from the probabilities `apply` kept
@@ -132,9 +134,10 @@ def smoothing_comparison(dataset: Dataset, episodes, methods=(("none", "left_to_
         accs = []
         for i in episodes:
             probs, gt = load_probs(dataset, i), read_ground_truth(dataset, i, ground_truth)
-            if probs is None or gt is None:
+            trans = load_probs(dataset, i, "transitions") if method.startswith("io_") else None
+            if probs is None or gt is None or (method.startswith("io_") and trans is None):
                 continue
-            stage, _ = smooth(probs, method, prior, switch_prob, initial_stage)
+            stage, _ = smooth(probs, method, prior, switch_prob, initial_stage, trans)
             accs.append(frame_accuracy(stage, gt.stage))
         key = method if method == "none" else f"{method}/{prior}"
         out["online" if method == "none" else key] = {

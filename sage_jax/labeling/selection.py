@@ -12,7 +12,7 @@ METHODS = ("active", "random")
 
 
 def select(dataset: Dataset, budget: int, *, method: str = "active", encoder=None, seed: int = 0,
-           frame_stride: int = 2, block_frames: int = 0, count_labeled: bool = True, write: bool = True) -> dict:
+           frame_stride: int = 1, block_frames: int = 0, count_labeled: bool = True, write: bool = True) -> dict:
     """Choose ``budget`` episodes to label. Episodes already labeled by hand count as selected
     (``count_labeled``) and are not chosen again. Validates everything before computing or writing.
 

@@ -8,6 +8,11 @@ last stage absorbing) or follow the task's known cycle (``cycle``: k → k or (k
 
     forward_backward(probs, A, π) -> posterior marginals [T, K]
     viterbi(probs, A, π)          -> the most probable stage sequence [T]
+
+The ``io_`` variants use the state network itself as an input–output HMM: fed each one-hot
+previous stage i, it gives P(s_t = j | s_{t-1} = i, e_t) for every frame, and the prior only
+says which moves are allowed. Both are chains of log potentials solved by `chain_posterior`
+and `chain_viterbi`.
 """
 
 from __future__ import annotations
@@ -15,7 +20,7 @@ from __future__ import annotations
 import numpy as np
 
 PRIORS = ("left_to_right", "cycle")
-METHODS = ("none", "forward_backward", "viterbi")
+METHODS = ("none", "forward_backward", "viterbi", "io_forward_backward", "io_viterbi")
 
 
 def transition_matrix(num_stages: int, prior: str = "left_to_right", switch_prob: float = 0.05) -> np.ndarray:
@@ -58,34 +63,30 @@ def _logsumexp(x, axis):
         return np.squeeze(m, axis) + np.log(np.sum(np.exp(x - m), axis=axis))
 
 
-def forward_backward(probs, transition, initial_stage: int | None = 0, floor: float = 1e-6) -> np.ndarray:
-    """Posterior P(s_t | all frames) [T, K] with emissions ∝ ``probs`` [T, K]."""
-    log_e = _log(probs, floor)
-    log_a = _log_support(transition)
-    t_len, k = log_e.shape
+def chain_posterior(psi0, psi) -> np.ndarray:
+    """Marginals [T, K] of a chain with log potentials psi0 [K] (frame 0) and psi [T-1, K, K] (i -> j)."""
+    t_len, k = psi.shape[0] + 1, psi0.shape[0]
     alpha = np.empty((t_len, k))
-    alpha[0] = _log_support(_initial(k, initial_stage)) + log_e[0]
+    alpha[0] = psi0
     for t in range(1, t_len):
-        alpha[t] = _logsumexp(alpha[t - 1][:, None] + log_a, 0) + log_e[t]
+        alpha[t] = _logsumexp(alpha[t - 1][:, None] + psi[t - 1], 0)
     beta = np.zeros((t_len, k))
     for t in range(t_len - 2, -1, -1):
-        beta[t] = _logsumexp(log_a + (log_e[t + 1] + beta[t + 1])[None, :], 1)
+        beta[t] = _logsumexp(psi[t] + beta[t + 1][None, :], 1)
     post = alpha + beta
     post -= _logsumexp(post, 1)[:, None]
     return np.exp(post).astype(np.float32)
 
 
-def viterbi(probs, transition, initial_stage: int | None = 0, floor: float = 1e-6) -> np.ndarray:
-    """Most probable stage path [T] (int32) with emissions ∝ ``probs`` [T, K]."""
-    log_e = _log(probs, floor)
-    log_a = _log_support(transition)
-    t_len, k = log_e.shape
-    score = _log_support(_initial(k, initial_stage)) + log_e[0]
+def chain_viterbi(psi0, psi) -> np.ndarray:
+    """The highest-scoring path [T] (int32) of the same chain."""
+    t_len, k = psi.shape[0] + 1, psi0.shape[0]
+    score = np.asarray(psi0, np.float64)
     back = np.zeros((t_len, k), np.int64)
     for t in range(1, t_len):
-        cand = score[:, None] + log_a  # [from, to]
+        cand = score[:, None] + psi[t - 1]  # [from, to]
         back[t] = np.argmax(cand, 0)
-        score = cand[back[t], np.arange(k)] + log_e[t]
+        score = cand[back[t], np.arange(k)]
     path = np.empty(t_len, np.int32)
     path[-1] = int(np.argmax(score))
     for t in range(t_len - 1, 0, -1):
@@ -93,12 +94,40 @@ def viterbi(probs, transition, initial_stage: int | None = 0, floor: float = 1e-
     return path
 
 
+def hmm_potentials(probs, transition, initial_stage: int | None = 0, floor: float = 1e-6):
+    """HMM with emissions ∝ ``probs`` [T, K] and the prior ``transition``: ψ_t(i, j) = log A_ij + log p_t(j)."""
+    log_e = _log(probs, floor)
+    k = log_e.shape[1]
+    psi0 = _log_support(_initial(k, initial_stage)) + log_e[0]
+    return psi0, _log_support(transition)[None] + log_e[1:, None, :]
+
+
+def io_potentials(transitions, prior_support, initial_stage: int = 0, floor: float = 1e-6):
+    """Input–output HMM from the state network itself: ``transitions`` [T, K, K] holds
+    P(s_t = j | s_{t-1} = i, e_t) (the network fed a one-hot previous stage i); the prior only
+    restricts which moves are allowed (``prior_support`` [K, K] > 0)."""
+    log_t = _log(transitions, floor)
+    return log_t[0, initial_stage], log_t[1:] + _log_support(prior_support > 0)[None]
+
+
+def forward_backward(probs, transition, initial_stage: int | None = 0, floor: float = 1e-6) -> np.ndarray:
+    """Posterior P(s_t | all frames) [T, K] with emissions ∝ ``probs`` [T, K]."""
+    return chain_posterior(*hmm_potentials(probs, transition, initial_stage, floor))
+
+
+def viterbi(probs, transition, initial_stage: int | None = 0, floor: float = 1e-6) -> np.ndarray:
+    """Most probable stage path [T] (int32) with emissions ∝ ``probs`` [T, K]."""
+    return chain_viterbi(*hmm_potentials(probs, transition, initial_stage, floor))
+
+
 def smooth(probs, method: str, prior: str = "left_to_right", switch_prob: float = 0.05,
-           initial_stage: int | None = 0) -> tuple[np.ndarray, np.ndarray]:
+           initial_stage: int | None = 0, transitions=None) -> tuple[np.ndarray, np.ndarray]:
     """(stage [T] int32, confidence [T] float32) from online probs [T, K] with ``method`` in METHODS.
 
-    Confidence is the probability of the chosen stage: the online ŝ_t for ``none``, the posterior
-    marginal for ``forward_backward`` and ``viterbi``.
+    ``forward_backward``/``viterbi``: an HMM on the online ŝ_t with the stage prior. ``io_*``: the
+    network's own conditional transitions ``transitions`` [T, K, K] with the prior's allowed moves.
+    Confidence is the probability of the chosen stage: the online ŝ_t for ``none``, else the posterior
+    marginal.
     """
     probs = np.asarray(probs, np.float32)
     if method not in METHODS:
@@ -107,6 +136,12 @@ def smooth(probs, method: str, prior: str = "left_to_right", switch_prob: float 
         stage = np.argmax(probs, -1).astype(np.int32)
         return stage, probs[np.arange(len(stage)), stage]
     a = transition_matrix(probs.shape[1], prior, switch_prob)
-    post = forward_backward(probs, a, initial_stage)
-    stage = viterbi(probs, a, initial_stage) if method == "viterbi" else np.argmax(post, -1).astype(np.int32)
+    if method.startswith("io_"):
+        if transitions is None:
+            raise ValueError(f"smoothing {method!r} needs the network's per-frame transitions (label apply keeps them)")
+        psi = io_potentials(np.asarray(transitions), a, 0 if initial_stage is None else initial_stage)
+    else:
+        psi = hmm_potentials(probs, a, initial_stage)
+    post = chain_posterior(*psi)
+    stage = chain_viterbi(*psi) if method.endswith("viterbi") else np.argmax(post, -1).astype(np.int32)
     return stage, np.clip(post[np.arange(len(stage)), stage], 0.0, 1.0).astype(np.float32)
