@@ -36,7 +36,7 @@ def _train(workdir, dataset, **overrides):
     return workdir
 
 
-AMBIGUITY_STEPS = 400
+AMBIGUITY_STEPS = 1200  # ~1000 steps are needed before the denoiser follows the stage
 
 
 @pytest.fixture(scope="session")

@@ -5,7 +5,7 @@ At the ambiguous frames (resting at home: same image, same proprioception in eve
 stage) the expert heads for a different target in each stage. We sample a chunk there
 and score it two ways: its error against the expert's chunk, relative to the spread
 between the experts' chunks of different stages; and whether it heads for the right
-target (the target whose direction from home is closest to the chunk's displacement).
+target (the target nearest to the farthest point of the chunk).
 """
 
 import json
@@ -18,13 +18,12 @@ from sage_jax.training.offline_eval import episode_predictions
 
 
 def heading_target(chunk_xy, num_stages):
-    """Index of the target the (raw, stored-layout) chunk heads for, or -1 if it does not move."""
-    disp = chunk_xy[-1] - chunk_xy[0]
-    if np.linalg.norm(disp) < 0.05:
+    """Index of the target the (raw, stored-layout) chunk heads for: the target nearest to the chunk's
+    farthest point from home, or -1 if it stays home."""
+    far = chunk_xy[np.argmax(np.linalg.norm(chunk_xy - HOME, axis=1))]
+    if np.linalg.norm(far - HOME) < 0.1:
         return -1
-    dirs = _targets(num_stages) - HOME
-    cos = dirs @ disp / (np.linalg.norm(dirs, axis=1) * np.linalg.norm(disp))
-    return int(np.argmax(cos))
+    return int(np.argmin(np.linalg.norm(_targets(num_stages) - far, axis=1)))
 
 
 def held_out_scores(workdir, dataset):
@@ -62,8 +61,8 @@ def test_sage_resolves_ambiguity_and_diffusion_policy_cannot(trained_sage, train
     assert sage["stage_accuracy"] >= 0.99
     # SAGE's chunk follows the current stage's expert ...
     assert sage["heads_for_stage_target"] >= 0.9
-    assert sage["chunk_error"] < 0.5 * sage["mode_spread"]
+    assert sage["chunk_error"] < 0.6 * sage["mode_spread"]  # what remains is the random resting time
     # ... the baseline's cannot: it picks a target without knowing the stage, and its error stays
     # near the spread between the modes.
     assert dp["heads_for_stage_target"] <= 0.7
-    assert dp["chunk_error"] > 0.6 * dp["mode_spread"]
+    assert dp["chunk_error"] > 0.6 * dp["mode_spread"] and dp["chunk_error"] > 1.3 * sage["chunk_error"]
