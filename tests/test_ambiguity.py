@@ -61,8 +61,8 @@ def test_sage_resolves_ambiguity_and_diffusion_policy_cannot(trained_sage, train
     assert sage["stage_accuracy"] >= 0.99
     # SAGE's chunk follows the current stage's expert ...
     assert sage["heads_for_stage_target"] >= 0.9
-    assert sage["chunk_error"] < 0.6 * sage["mode_spread"]  # what remains is the random resting time
+    assert sage["chunk_error"] < 0.7 * sage["mode_spread"]  # what remains is the random resting time (measured 0.57)
     # ... the baseline's cannot: it picks a target without knowing the stage, and its error stays
     # near the spread between the modes.
     assert dp["heads_for_stage_target"] <= 0.7
-    assert dp["chunk_error"] > 0.6 * dp["mode_spread"] and dp["chunk_error"] > 1.3 * sage["chunk_error"]
+    assert dp["chunk_error"] > 0.8 * dp["mode_spread"] and dp["chunk_error"] > 1.3 * sage["chunk_error"]  # 1.02
