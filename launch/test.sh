@@ -1,8 +1,18 @@
 #!/usr/bin/env bash
 # The test suite (the README's test command): sets up .venv if needed, then runs pytest on CPU.
-#   bash launch/test.sh [pytest args]
-set -euo pipefail
+# The timing-sensitive robot-runtime and emulator tests run in their own pytest process, so that the
+# heavy JAX training tests (threads, memory, renderer garbage) cannot stall their real-time loops.
+#   bash launch/test.sh [pytest args]     (with args: one pytest run with exactly those args)
+set -uo pipefail
 cd "$(dirname "$0")/.."
-bash launch/setup.sh
+bash launch/setup.sh || exit 1
 export JAX_PLATFORMS=cpu MUJOCO_GL=egl PYOPENGL_PLATFORM=egl
-exec .venv/bin/python -m pytest -q -m "not manual" "$@"
+PYTEST=(.venv/bin/python -m pytest -q -m "not manual" -p no:cacheprovider)
+if [ $# -gt 0 ]; then exec "${PYTEST[@]}" "$@"; fi
+realtime=(tests/test_emulator.py tests/test_emulator_units.py tests/test_runtime_*.py)
+ignore=()
+for f in "${realtime[@]}"; do ignore+=(--ignore "$f"); done
+"${PYTEST[@]}" "${realtime[@]}"; rt=$?
+"${PYTEST[@]}" tests "${ignore[@]}"; rest=$?
+echo "runtime/emulator tests: exit $rt; other tests: exit $rest"
+[ $rt -eq 0 ] && [ $rest -eq 0 ]

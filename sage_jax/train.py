@@ -27,8 +27,9 @@ def main(argv):
         raise app.UsageError(f"unexpected arguments: {argv[1:]}")
     import jax
     if _COORDINATOR.value or os.environ.get("SAGE_JAX_DISTRIBUTED"):
-        if jax.default_backend() == "cpu" or os.environ.get("JAX_PLATFORMS", "") == "cpu":
-            jax.config.update("jax_cpu_collectives_implementation", "gloo")
+        # Collectives between CPU devices of different processes go through gloo (harmless on GPU hosts).
+        # Nothing here may touch the backend before initialize().
+        jax.config.update("jax_cpu_collectives_implementation", "gloo")
         jax.distributed.initialize(coordinator_address=_COORDINATOR.value, num_processes=_NUM_PROCESSES.value,
                                    process_id=_PROCESS_ID.value)
         logging.info("jax.distributed: process %d of %d", jax.process_index(), jax.process_count())
