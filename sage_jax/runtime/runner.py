@@ -378,14 +378,31 @@ def _run_episode_thread(loop: PolicyLoop, sup: Supervisor, inject, recorder, inf
     return ep
 
 
+def _wait_for_frame_after(camera, sup: Supervisor, since: float, timeout: float) -> None:
+    deadline = time.monotonic() + timeout
+    while not sup.stopping and time.monotonic() < deadline:
+        now = time.monotonic()
+        if now - camera.age(now) >= since:
+            return
+        time.sleep(0.005)
+    raise RuntimeFault("camera_stale", f"{camera.name}: no new frame within {timeout:g} s of the scene reset")
+
+
 def _next_episode(backend, camera, servo: ServoLoop, sup: Supervisor, state0, limits: SafetyLimits,
                   log) -> None:
     """Between injected-stage episodes: reset the sim scene, or drive a real arm back to its start pose."""
     reset = getattr(backend, "reset_episode", None)
     if reset is not None:
-        call = getattr(camera, "call", None)  # a sim camera renders in its own thread: reset there
-        pose = call(reset) if call is not None else reset()
-        servo.rehome(pose)
+        # The scene reset stalls rendering (and, through the scene lock, the servo cycle) for a moment while
+        # the arm holds still: stale-frame checks pause until a frame newer than the reset arrives.
+        watched, sup.camera = sup.camera, None
+        try:
+            call = getattr(camera, "call", None)  # a sim camera renders in its own thread: reset there
+            pose = call(reset) if call is not None else reset()
+            servo.rehome(pose)
+            _wait_for_frame_after(camera, sup, time.monotonic(), timeout=10.0)
+        finally:
+            sup.camera = watched
         return
     start = np.concatenate([state0.tcp_pose, [state0.gripper_width]])
     now = time.monotonic()
