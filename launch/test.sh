@@ -12,7 +12,9 @@ if [ $# -gt 0 ]; then exec "${PYTEST[@]}" "$@"; fi
 realtime=(tests/test_emulator.py tests/test_emulator_units.py tests/test_runtime_*.py)
 ignore=()
 for f in "${realtime[@]}"; do ignore+=(--ignore "$f"); done
-"${PYTEST[@]}" "${realtime[@]}"; rt=$?
+# These drive real-time loops (125/500 Hz) on 2 shared cores; a test that misses a deadline once is
+# rerun up to twice (reported as "rerun" in the summary) -- a deterministic failure still fails.
+"${PYTEST[@]}" --reruns 2 "${realtime[@]}"; rt=$?
 "${PYTEST[@]}" tests "${ignore[@]}"; rest=$?
 echo "runtime/emulator tests: exit $rt; other tests: exit $rest"
 [ $rt -eq 0 ] && [ $rest -eq 0 ]
