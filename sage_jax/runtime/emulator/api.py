@@ -12,7 +12,7 @@ import numpy as np
 import sage_jax
 from sage_jax.runtime.emulator import remote
 from sage_jax.runtime.emulator.controller import ControllerCore, parse_version
-from sage_jax.runtime.emulator.events import Event
+from sage_jax.runtime.emulator.events import Event, poll_until
 
 
 class EmulatedController:
@@ -212,12 +212,7 @@ class EmulatedController:
         return os.getpid() if self._core is not None else self._remote.pid
 
     def wait_until(self, predicate: Callable[[], bool], timeout: float, poll: float = 0.01) -> bool:
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            if predicate():
-                return True
-            time.sleep(poll)
-        return bool(predicate())
+        return poll_until(predicate, timeout, poll)
 
     def wait_for_event(self, kinds, timeout: float, since: float | None = None) -> Event | None:
         return self.events.wait_for(kinds, timeout, since)

@@ -18,7 +18,7 @@ from sage_jax.runtime.emulator import pose_math
 from sage_jax.runtime.emulator import states as st
 from sage_jax.runtime.emulator.arm import KinematicArm
 from sage_jax.runtime.emulator.dashboard_server import DASHBOARD_PORT, DashboardServer
-from sage_jax.runtime.emulator.events import EventLog
+from sage_jax.runtime.emulator.events import EventLog, poll_until
 from sage_jax.runtime.emulator.kinematics import Kinematics, load_kinematics
 from sage_jax.runtime.emulator.rtde_server import RTDE_PORT, RTDEServer
 from sage_jax.runtime.emulator.script_server import SCRIPT_PORT, ScriptServer
@@ -552,9 +552,4 @@ class ControllerCore:
             }
 
     def wait_until(self, predicate: Callable[[], bool], timeout: float, poll: float = 0.005) -> bool:
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            if predicate():
-                return True
-            time.sleep(poll)
-        return bool(predicate())
+        return poll_until(predicate, timeout, poll)

@@ -6,7 +6,7 @@ import collections
 import dataclasses
 import threading
 import time
-from typing import Any, Iterable
+from typing import Any, Callable, Iterable
 
 
 @dataclasses.dataclass(frozen=True)
@@ -86,3 +86,13 @@ class EventLog:
     def clear(self) -> None:
         with self._cond:
             self._events.clear()
+
+
+def poll_until(predicate: Callable[[], bool], timeout: float, poll: float) -> bool:
+    """Poll ``predicate`` every ``poll`` seconds until it holds or ``timeout`` passes; its last value."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(poll)
+    return bool(predicate())
