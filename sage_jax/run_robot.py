@@ -54,6 +54,8 @@ flags.DEFINE_float("watchdog_hz", 10.0, "ur5: control-script watchdog (setWatchd
                    "packages stop for longer than 1/watchdog_hz s. 0 = off.")
 flags.DEFINE_integer("rt_priority", 0, "SCHED_FIFO priority (1-99) for the servo thread; 0 = normal scheduling. "
                      "Needs root or CAP_SYS_NICE; failure to set it is logged, not fatal.")
+flags.DEFINE_bool("servo_process", True, "ur5: run the servo loop in its own process (immune to this process's GIL "
+                  "and load); --noservo_process runs it as a thread here.")
 flags.DEFINE_integer("gripper_do", 0, "Digital output driving the gripper (high = closed).")
 flags.DEFINE_bool("gripper_tool_do", False, "Use a tool digital output instead of a standard one.")
 flags.DEFINE_string("sim_task", None, "Sim task (default: the checkpoint's task).")
@@ -89,7 +91,7 @@ def main(argv):
                     temporal_ensemble=FLAGS.temporal_ensemble, gripper_do=FLAGS.gripper_do,
                     gripper_tool_do=FLAGS.gripper_tool_do, sim_task=FLAGS.sim_task, sim_seed=FLAGS.sim_seed,
                     emulate=FLAGS.emulate, watchdog_hz=FLAGS.watchdog_hz,
-                    rt_priority=FLAGS.rt_priority)
+                    rt_priority=FLAGS.rt_priority, servo_process=FLAGS.servo_process)
     result = run(cfg, log=lambda *a: print(*a, flush=True))
     if FLAGS.summary_json:
         with open(FLAGS.summary_json, "w") as f:

@@ -280,3 +280,51 @@ def test_ur5_emulate_flag_starts_its_own_controller(tmp_path):
     assert res.exit_code == 0, res.message
     assert any(s.startswith("stopScript") for s in res.shutdown), res.shutdown
     check_recording(cfg.record)
+
+
+_POLICY_PROCESS = r"""
+import sys, time
+import numpy as np
+from sage_jax.runtime.safety import SafetyLimits
+from sage_jax.runtime.servo_process import UR5ProcessBackend
+from sage_jax.runtime.supervisor import Supervisor
+host, low, high = sys.argv[1], eval(sys.argv[2]), eval(sys.argv[3])
+backend = UR5ProcessBackend(host, watchdog_hz=2.0)
+backend.connect()
+servo = backend.servo_loop(SafetyLimits(low, high), Supervisor())
+state = backend.state()
+servo.start(np.concatenate([state.tcp_pose, [0.08]]))
+print("streaming", flush=True)
+time.sleep(60)
+"""
+
+
+def test_ur5_servo_process_stops_the_arm_when_the_policy_process_is_killed(tmp_path):
+    """kill -9 of the policy process: its servo process sees EOF on its command pipe, sends servoStop,
+    stops the control script and disconnects -- nothing is left streaming to the arm."""
+    import subprocess
+    import sys
+
+    host = _host()
+    em = emu.EmulatedController(host, arm="kinematic").start()
+    try:
+        proc = subprocess.Popen([sys.executable, "-c", _POLICY_PROCESS, host, repr(BOX_LOW), repr(BOX_HIGH)],
+                                stdout=subprocess.PIPE, text=True)
+        try:
+            assert proc.stdout.readline().strip() == "streaming"
+            assert em.events.wait_for("servoL", timeout=10.0) is not None, "the servo process never streamed"
+            time.sleep(0.3)
+            t_kill = time.monotonic()
+            proc.kill()
+            proc.wait(5.0)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+        stop = em.events.wait_for("servoStop", timeout=5.0, since=t_kill)
+        assert stop is not None, "no servoStop reached the controller after the policy process was killed"
+        assert stop.t - t_kill < 0.5, f"servoStop {1e3 * (stop.t - t_kill):.0f} ms after the kill"
+        assert em.events.wait_for("stopScript", timeout=5.0, since=t_kill) is not None
+        n_after = em.events.count("servoL", since=stop.t + 0.05)
+        assert n_after == 0, f"{n_after} servoL packages after servoStop"
+    finally:
+        em.stop()

@@ -64,6 +64,7 @@ class RunConfig:
     camera_latency: float = 0.0
     watchdog_hz: float = 10.0  # ur5: setWatchdog frequency (0 = off)
     rt_priority: int = 0  # SCHED_FIFO priority of the servo thread (0 = normal scheduling)
+    servo_process: bool = True  # ur5: run the servo loop in its own process (False: a thread of this one)
     switch_interval: float = 0.0005  # sys.setswitchinterval while running (GIL hand-over latency)
 
 
@@ -80,6 +81,8 @@ class RunResult:
     stop_ack: Optional[bool] = None
     shutdown: list = dataclasses.field(default_factory=list)
     servo_periods_ms: Optional[np.ndarray] = None
+    servo_cycle_ms: dict = dataclasses.field(default_factory=dict)  # per-cycle ms in check() and servo()
+    servo_rt_status: str = ""
     warmup_ms: list = dataclasses.field(default_factory=list)
 
     @property
@@ -89,7 +92,7 @@ class RunResult:
         return self.stop_sent_at - self.fault_time
 
     def summary(self) -> dict:
-        d = {k: v for k, v in dataclasses.asdict(self).items() if k not in ("servo_periods_ms",)}
+        d = {k: v for k, v in dataclasses.asdict(self).items() if k not in ("servo_periods_ms", "servo_cycle_ms")}
         for ep in d["episodes"]:
             for key in ("latencies_ms", "chunk_latencies_ms", "stages"):
                 ep.pop(key, None)
@@ -233,8 +236,6 @@ def run(cfg: RunConfig, *, policy=None, backend=None, camera=None, env=None, emu
             f"policy: {spec.describe()}")
         started.append(("backend", None))  # shutdown() copes with half-made connections
         backend.connect()
-        if getattr(backend, "pacing_note", ""):
-            log(f"note: {backend.pacing_note}")
         state0 = backend.state()
         limits = _limits(cfg, policy, env)
         log(f"safety: box low={list(limits.workspace_low)} high={list(limits.workspace_high)} "
@@ -256,7 +257,11 @@ def run(cfg: RunConfig, *, policy=None, backend=None, camera=None, env=None, emu
                                        cameras=spec.cameras, camera_name=camera_name,
                                        metadata={"source": "run_robot", "robot": backend.name}, log=log)
             result.recorded.extend(recorder.recovered)
-        servo = ServoLoop(backend, limits, sup, rt_priority=cfg.rt_priority)
+        make_servo = getattr(backend, "servo_loop", None)  # a backend whose servo loop runs in its own process
+        servo = (make_servo(limits, sup, cfg.rt_priority) if make_servo is not None
+                 else ServoLoop(backend, limits, sup, rt_priority=cfg.rt_priority))
+        if getattr(backend, "pacing_note", ""):
+            log(f"note: {backend.pacing_note}")
         loop = PolicyLoop(policy, backend, camera, servo, sup, loop_cfg, recorder=recorder, log=log)
 
         # ---- warm up before anything moves
@@ -308,6 +313,8 @@ def run(cfg: RunConfig, *, policy=None, backend=None, camera=None, env=None, emu
                 result.stop_sent_at, result.stop_returned_at = servo.stop_sent_at, servo.stop_returned_at
                 result.stop_ack = servo.stop_ack
                 result.servo_periods_ms = 1e3 * servo.periods()
+                result.servo_cycle_ms = {k: 1e3 * v for k, v in servo.cycle_times().items()}
+                result.servo_rt_status = getattr(servo, "rt_status", "")
             result.fault_time = sup.fault_time
             if sup.fault is not None and sup.fault.kind == "config":
                 result.exit_code, result.fault_kind = 2, "config"
@@ -440,13 +447,24 @@ def _make_backend(cfg: RunConfig, env, emulator_box: list):
         em.start()
         emulator_box.append(em)
 
+    task_status = (lambda: _env_status(env)) if env is not None else None
+    if cfg.servo_process:
+        from sage_jax.runtime.servo_process import UR5ProcessBackend
+
+        return UR5ProcessBackend(cfg.robot_ip, servo_frequency=cfg.servo_frequency, lookahead=cfg.lookahead,
+                                 gain=cfg.gain, dry_run=cfg.dry_run, pacing=cfg.pacing, watchdog_hz=cfg.watchdog_hz,
+                                 gripper=dict(pin=cfg.gripper_do, tool=cfg.gripper_tool_do,
+                                              open_width=cfg.gripper_open_width,
+                                              closed_width=cfg.gripper_closed_width),
+                                 task_status=task_status, rt_priority=cfg.rt_priority)
+
     def gripper(io, r):
         return DigitalOutputGripper(io, r, pin=cfg.gripper_do, tool=cfg.gripper_tool_do,
                                     open_width=cfg.gripper_open_width, closed_width=cfg.gripper_closed_width)
 
     return UR5Backend(cfg.robot_ip, servo_frequency=cfg.servo_frequency, lookahead=cfg.lookahead, gain=cfg.gain,
                       dry_run=cfg.dry_run, gripper_factory=gripper, pacing=cfg.pacing, watchdog_hz=cfg.watchdog_hz,
-                      task_status=(lambda: _env_status(env)) if env is not None else None)
+                      task_status=task_status)
 
 
 def _env_status(env):

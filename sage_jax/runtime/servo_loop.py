@@ -34,6 +34,9 @@ class ServoLoop:
         self._traj: Optional[PoseTrajectory] = None
         self._thread: Optional[threading.Thread] = None
         self.cycle_starts = np.zeros(max_cycles_logged)
+        # per cycle: seconds in the health checks (backend.check) and in backend.servo (servoL)
+        self.cycle_check_s = np.zeros(max_cycles_logged)
+        self.cycle_servo_s = np.zeros(max_cycles_logged)
         self.n_cycles = 0
         self.last_target: Optional[np.ndarray] = None
         self.stop_requested_at: Optional[float] = None  # when the servo thread saw the stop
@@ -119,12 +122,18 @@ class ServoLoop:
                 try:
                     sup.watch(now)
                     backend.check()
+                    t_checked = time.monotonic()
                     with self._lock:
                         target = self._traj(now + dt)
                     target = safety.clamp_to_workspace(target, self.limits, "servo target")
                     target = safety.clamp_step(self.last_target, target, dt, self.limits)
+                    t_servo = time.monotonic()
                     backend.servo(target)
                     self.last_target = target
+                    i = self.n_cycles - 1
+                    if i < len(self.cycle_starts):
+                        self.cycle_check_s[i] = t_checked - now
+                        self.cycle_servo_s[i] = time.monotonic() - t_servo
                 except RuntimeFault as f:
                     sup.raise_fault(f)
                     break
@@ -151,6 +160,11 @@ class ServoLoop:
                 self.supervisor.refine_fault(refine(fault))
             except Exception:
                 pass
+
+    def cycle_times(self) -> dict:
+        """Seconds per cycle spent in the health checks and in servo(), for the benchmark."""
+        n = min(self.n_cycles, len(self.cycle_starts))
+        return {"check": self.cycle_check_s[:n].copy(), "servo": self.cycle_servo_s[:n].copy()}
 
     def periods(self) -> np.ndarray:
         n = min(self.n_cycles, len(self.cycle_starts))

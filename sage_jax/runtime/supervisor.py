@@ -26,6 +26,21 @@ class Supervisor:
         self.finished = threading.Event()  # set on fault or finish
         self._inference_start: Optional[float] = None
         self.camera = None
+        self._stop_listeners: list = []
+
+    def add_stop_listener(self, fn) -> None:
+        """``fn()`` is called (in the raising thread) by the first fault or finish, e.g. to tell a servo
+        loop in another process at once; called immediately if that already happened."""
+        self._stop_listeners.append(fn)
+        if self.finished.is_set():
+            fn()
+
+    def _notify(self) -> None:
+        for fn in list(self._stop_listeners):
+            try:
+                fn()
+            except Exception:  # a listener must not turn a stop into a crash
+                pass
 
     # -- stop requests
     def raise_fault(self, fault: RuntimeFault, when: Optional[float] = None) -> bool:
@@ -35,7 +50,8 @@ class Supervisor:
             self.fault = fault
             self.fault_time = time.monotonic() if when is None else when
             self.finished.set()
-            return True
+        self._notify()
+        return True
 
     def refine_fault(self, fault: RuntimeFault) -> None:
         """Replace the recorded fault by a more specific one (same moment); only if one is recorded."""
@@ -50,7 +66,8 @@ class Supervisor:
             self.finish_reason = reason
             self.fault_time = time.monotonic()
             self.finished.set()
-            return True
+        self._notify()
+        return True
 
     @property
     def stopping(self) -> bool:
