@@ -19,7 +19,7 @@ from sage_jax.config_base import default_config, parse_arg
 
 
 def get_config(arg=None):
-    a = parse_arg(arg, tiny=False, small=False, encoder=False, delta=1.0, steps=0)
+    a = parse_arg(arg, tiny=False, small=False, encoder=False, delta=1.0, steps=0, crop=0, stale=0.25)
     c = default_config()
     c.data.val_fraction = 0.0
     c.train.eval_episodes = 0
@@ -38,6 +38,9 @@ def get_config(arg=None):
         c.train.batch_size = 32
         c.train.lr = 3e-4
         c.train.warmup_steps = 200
+        # Recovery from a missed boundary (sage_jax.training.step.stale_previous_stage): without it the
+        # network only ever sees its estimate on time, copies it, and an advance it misses is never made up.
+        c.train.stale_prev_prob = float(a.stale)
     c.train.checkpoint_every = 1000
     if a.tiny:
         c.data.window = 6 if not a.encoder else c.data.window
@@ -71,4 +74,6 @@ def get_config(arg=None):
         c.train.warmup_steps = 50
     if a.steps:
         c.train.steps = int(a.steps)
+    if a.crop:
+        c.data.crop = int(a.crop)
     return c

@@ -18,6 +18,7 @@ def load(path):
 
 def main(out):
     out = Path(out)
+    missing = []
     lines = ["# Simulation results (launch/paper_table.sh)", "",
              "Per-stage cumulative success: the share of trials that completed stages 1..i in order "
              "(20 trials per cell unless noted).", ""]
@@ -25,6 +26,7 @@ def main(out):
         for variant in ("standard", "distracting"):
             rows = [(label, load(out / "eval" / f"{task}_{m}_{variant}")) for m, label in METHODS]
             if not any(r for _, r in rows):
+                missing.append(f"{task} ({variant})")
                 continue
             names = next(r for _, r in rows if r)["stage_names"]
             lines += [f"## {task} ({variant})", "", "| method | " + " | ".join(names) + " | trials |",
@@ -47,9 +49,21 @@ def main(out):
             if r:
                 lines.append(f"| {label} | {r['endless']['correct_grasps']} | {r['endless']['mean']:.1f} |")
         lines.append("")
-    lines += ["## Training time", "", "| run | seconds (last sitting) |", "|---|---|"]
+    lines += ["## Training time", "", "| run | steps | minutes (last sitting) | steps/s (median of the log) |",
+              "|---|---|---|---|"]
     for p in sorted((out / "runs").glob("*/TRAIN_SECONDS_LAST_SITTING")):
-        lines.append(f"| {p.parent.name} | {p.read_text().strip()} |")
+        steps, rate = "?", "?"
+        metrics = p.parent / "metrics.jsonl"
+        if metrics.exists():
+            recs = [json.loads(x) for x in metrics.read_text().splitlines() if x.strip()]
+            rates = sorted(r["steps_per_s"] for r in recs
+                           if isinstance(r.get("steps_per_s"), (int, float)) and r["steps_per_s"] > 0)
+            steps = max((int(r.get("step", 0)) for r in recs), default="?")
+            rate = f"{rates[len(rates) // 2]:.2f} (fastest {rates[-1]:.2f})" if rates else "?"
+        lines.append(f"| {p.parent.name} | {steps} | {int(p.read_text().strip()) / 60:.1f} | {rate} |")
+    if missing:
+        lines += ["", "Not run yet (rerun `bash launch/paper_table.sh`; it continues where it stopped): "
+                  + ", ".join(missing) + "."]
     print("\n".join(lines))
 
 

@@ -11,6 +11,9 @@ Pieces, one job each::
                       optional temporal ensembling; warm_up() before the arm moves
     servo_loop.py     ServoLoop: own thread, init_period/wait_period pacing, trajectory one period ahead,
                       safety checks, servo(); servoStop from this thread on any fault or finish
+    servo_process.py  the ur5 servo loop in its own process (default for --robot ur5): UR5ProcessBackend
+                      (this process: RTDE receive only) + ServoProcess handle; stop flag and watchdog
+                      inputs on a shared page, faults and timings back as JSON lines
     interpolation.py  PoseTrajectory: linear position + slerp rotation between timestamped waypoints,
                       speed-capped replace_tail()
     safety.py         RuntimeFault(kind) -> exit code, SafetyLimits (box, speed caps; from flags, the
@@ -34,6 +37,7 @@ lives in -- with ``--robot sim`` the backend's env, with ``--robot ur5 --emulate
 emulated controller's arm (``SimTaskArm``), so what the camera sees is what the commanded arm did.
 MuJoCo's GL context is thread-bound, so the SimCamera thread does all rendering (see SimCamera).
 
-Threads: main (waits; handles SIGINT/SIGTERM at once), policy-loop, servo-loop (optionally
-SCHED_FIFO via --rt_priority), camera, plus ur_rtde's own receive threads.
+Threads: main (waits; handles SIGINT/SIGTERM at once), policy-loop, camera, plus ur_rtde's own receive
+threads; the servo loop is a thread of the servo process (ur5) or of this one (sim, --noservo_process),
+optionally SCHED_FIFO via --rt_priority.
 """

@@ -5,13 +5,14 @@ from __future__ import annotations
 import numpy as np
 
 
-def expert_episode(env, expert, seed: int, max_steps: int | None = None) -> dict:
+def expert_episode(env, expert, seed: int, max_steps: int | None = None, scene_seed: int | None = None) -> dict:
     """Frames, proprio, actions and per-frame stage labels of one expert episode.
 
     Frame t holds the observation at time t, the action the expert took from it, and the
     stage the robot was working on at that observation (under the expert's boundary).
+    The scene is drawn from ``scene_seed`` if given (one fixed scene, experts varying), else ``seed``.
     """
-    obs = env.reset(seed=seed)
+    obs = env.reset(seed=seed if scene_seed is None else scene_seed)
     max_steps = max_steps or env.task.max_steps
     rgb, proprio, action, stage = [], [], [], []
     res = None

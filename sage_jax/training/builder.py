@@ -73,6 +73,7 @@ def loss_config_from(config) -> LossConfig:
     return LossConfig(crop=int(config.data.crop), lambda2=float(t.lambda2), p_drop=float(config.diffusion.p_drop),
                       state_input=str(t.state_input), scheduled_sampling_max=float(t.scheduled_sampling_max),
                       scheduled_sampling_ramp_steps=max(1, int(t.scheduled_sampling_ramp * t.steps)),
+                      stale_prev_prob=float(t.get("stale_prev_prob", 0.0)),
                       ema_power=float(t.ema_power), ema_max=float(t.ema_max))
 
 

@@ -1,0 +1,65 @@
+"""A trained checkpoint completes push_buttons through the runtime: on the emulated UR controller via
+the unmodified ur_rtde 1.6.5 client (``--robot ur5 --emulate``) and on the sim backend (``--robot sim``).
+
+The checkpoint is ``tests/fixtures/push_buttons_scene0``: a small SAGE trained by
+``python launch/make_runtime_fixture.py`` on expert demonstrations of one fixed scene (scene seed 0),
+which it solved in closed loop before it was written (its ``fixture.json`` says how). Training one
+that generalises over scenes takes ~45 min here, too long for a test set-up; set
+``SAGE_JAX_SOLVING_CHECKPOINT=DIR`` (and ``SAGE_JAX_SOLVING_SCENE=SEED``) to run these tests with any
+checkpoint that solves push_buttons, e.g. the one ``launch/paper_table.sh`` trains.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from runtime_fakes import bounded_test, check_recording  # noqa: F401  (bounded_test: autouse time bound)
+
+TEST_TIMEOUT_S = 300.0
+ROOT = Path(__file__).resolve().parent.parent
+FIXTURE = ROOT / "tests" / "fixtures" / "push_buttons_scene0"
+
+
+@pytest.fixture(scope="module")
+def solving_checkpoint():
+    given = os.environ.get("SAGE_JAX_SOLVING_CHECKPOINT")
+    if given:
+        return given, int(os.environ.get("SAGE_JAX_SOLVING_SCENE", "0"))
+    if not (FIXTURE / "checkpoints").is_dir():
+        pytest.fail(f"{FIXTURE} is missing: make it with `python launch/make_runtime_fixture.py`")
+    return str(FIXTURE), int(json.loads((FIXTURE / "fixture.json").read_text())["scene_seed"])
+
+
+def _run_robot(*args, timeout=240):
+    env = dict(os.environ, JAX_PLATFORMS="cpu")
+    return subprocess.run([sys.executable, "-m", "sage_jax.run_robot", *args], cwd=ROOT, env=env,
+                          capture_output=True, text=True, timeout=timeout)
+
+
+@pytest.mark.parametrize("robot", ["ur5", "sim"])
+def test_trained_checkpoint_completes_push_buttons(solving_checkpoint, tmp_path, robot):
+    ckpt, scene = solving_checkpoint
+    rec, summary = tmp_path / "rec", tmp_path / "summary.json"
+    args = ["--checkpoint", ckpt, "--robot", robot, "--camera", "sim", "--sim_task", "push_buttons",
+            "--sim_seed", str(scene), "--max_duration", "40", "--record", str(rec), "--summary_json", str(summary),
+            "--inference_budget", "0.5", "--max_frame_age", "1.0", "--watchdog_hz", "2"]
+    if robot == "ur5":
+        args += ["--emulate", "--robot_ip", f"127.0.0.{180 + os.getpid() % 50}"]
+    p = _run_robot(*args)
+    out = p.stdout + p.stderr
+    assert p.returncode == 0, out[-3000:]
+    s = json.loads(summary.read_text())
+    ep = s["episodes"][0]
+    assert ep["task_status"]["stages_completed"] == 3, (ep, out[-2000:])
+    assert "success, 3 stage(s) completed" in s["message"], s["message"]
+    assert ep["chunks"] >= 3
+    if robot == "ur5":  # it went through ur_rtde: the control script was stopped at the end
+        assert any(x.startswith("stopScript") for x in s["shutdown"]), s["shutdown"]
+    ds = check_recording(rec, min_ticks=10)
+    assert ds.read_labels(0).stage.max() == 2  # the recorded predicted stages went through all three
