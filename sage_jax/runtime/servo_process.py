@@ -335,27 +335,8 @@ class UR5ProcessBackend:
         started by ``servo_loop`` once the safety limits are known."""
         from sage_jax.runtime.backends import ur5
 
-        box: dict = {}
-
-        def build():
-            try:
-                box["ifaces"] = ur5._ur_rtde_interfaces(self.host, -1.0, False)
-            except BaseException as e:  # noqa: BLE001
-                box["error"] = e
-
-        th = threading.Thread(target=build, name="ur5-receive-connect", daemon=True)
-        th.start()
-        th.join(self._backend_args["connect_timeout"])
-        if th.is_alive():
-            raise RuntimeFault("connection_lost", f"--robot_ip {self.host}: ur_rtde did not connect within "
-                                                  f"{self._backend_args['connect_timeout']:.0f} s")
-        if "error" in box:
-            e = box["error"]
-            if isinstance(e, RuntimeError):
-                raise RuntimeFault("connection_lost", f"--robot_ip {self.host}: could not connect through ur_rtde: "
-                                                      f"{e}") from e
-            raise e
-        _, self.r, _ = box["ifaces"]
+        (_, self.r, _), _ = ur5.connect_interfaces(ur5._ur_rtde_interfaces, self.host, -1.0, False,
+                                                   self._backend_args["connect_timeout"])
         if self._gripper is not None:
             from sage_jax.runtime.gripper import DigitalOutputGripper
 

@@ -89,6 +89,31 @@ def _thread_ids() -> set:
         return set()
 
 
+def connect_interfaces(interfaces: Callable, host: str, frequency: float, control: bool, timeout: float):
+    """``interfaces(host, frequency, control) -> (c, r, io)`` in a helper thread, bounded by ``timeout``;
+    failures become RuntimeFault('connection_lost') naming --robot_ip. Returns (the interfaces, helper tid)."""
+    box: dict = {}
+
+    def build():
+        try:
+            box["ifaces"] = interfaces(host, frequency, control)
+        except BaseException as e:  # noqa: BLE001 -- handed to the caller
+            box["error"] = e
+
+    th = threading.Thread(target=build, name="ur5-connect", daemon=True)
+    th.start()
+    th.join(timeout)
+    if th.is_alive():
+        raise RuntimeFault("connection_lost", f"--robot_ip {host}: ur_rtde did not connect within "
+                                              f"{timeout:.0f} s (is the controller on and reachable?)")
+    if "error" in box:
+        e = box["error"]
+        if isinstance(e, RuntimeError):
+            raise RuntimeFault("connection_lost", f"--robot_ip {host}: could not connect through ur_rtde: {e}") from e
+        raise e
+    return box["ifaces"], th.native_id
+
+
 class UR5Backend:
     """A UR arm through ur_rtde. ``interfaces(host, frequency, control) -> (c, r, io)`` is injectable."""
 
@@ -125,30 +150,11 @@ class UR5Backend:
     def connect(self) -> None:
         """Build the interfaces in a helper thread, so a controller that never answers cannot hang us."""
         freq = self.servo_frequency if self.servo_frequency > 0 else -1.0
-        box: dict = {}
-
-        def build():
-            try:
-                box["ifaces"] = self._interfaces(self.host, freq, self.moves)
-            except BaseException as e:  # noqa: BLE001 -- handed to the caller
-                box["error"] = e
-
         tids_before = _thread_ids()
-        th = threading.Thread(target=build, name="ur5-connect", daemon=True)
-        th.start()
-        th.join(self.connect_timeout)
-        if th.is_alive():
-            raise RuntimeFault("connection_lost", f"--robot_ip {self.host}: ur_rtde did not connect within "
-                                                  f"{self.connect_timeout:.0f} s (is the controller on and reachable?)")
-        if "error" in box:
-            e = box["error"]
-            if isinstance(e, RuntimeError):
-                raise RuntimeFault("connection_lost",
-                                   f"--robot_ip {self.host}: could not connect through ur_rtde: {e}") from e
-            raise e
-        self.c, self.r, self.io = box["ifaces"]
+        (self.c, self.r, self.io), helper_tid = connect_interfaces(self._interfaces, self.host, freq, self.moves,
+                                                                   self.connect_timeout)
         # ur_rtde's own receive threads (C++), started by the constructors; --rt_priority raises them too
-        self.client_thread_ids = sorted(_thread_ids() - tids_before - {th.native_id})
+        self.client_thread_ids = sorted(_thread_ids() - tids_before - {helper_tid})
         if self.servo_frequency <= 0:
             self.servo_frequency = self._controller_frequency()
         self._pacer = MonotonicPacer(self.servo_frequency)
