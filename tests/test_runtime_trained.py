@@ -32,7 +32,8 @@ def solving_checkpoint():
     if given:
         return given, int(os.environ.get("SAGE_JAX_SOLVING_SCENE", "0"))
     if not (FIXTURE / "checkpoints").is_dir():
-        pytest.fail(f"{FIXTURE} is missing: make it with `python launch/make_runtime_fixture.py`")
+        pytest.skip(f"no solving checkpoint: {FIXTURE} is missing (make it with `python launch/make_runtime_fixture.py`) "
+                    f"and SAGE_JAX_SOLVING_CHECKPOINT is not set")
     return str(FIXTURE), int(json.loads((FIXTURE / "fixture.json").read_text())["scene_seed"])
 
 
