@@ -5,6 +5,10 @@
 #
 #   launch/ablation_labeling.sh [OUT]              # default OUT=runs/ablation_labeling
 #   TINY=1 launch/ablation_labeling.sh /tmp/abl    # a minutes-long smoke run on the synthetic dataset
+#   # CPU-sized (2 cores): 64 px frames, the small models, one cell
+#   IMAGE_SIZE=64 CONFIG=configs/autolabel.py:small,crop=56 \
+#     ENCODER_CONFIG=configs/autolabel.py:encoder,small,crop=56,steps=800 BUDGETS=20 DELTAS=1 \
+#     launch/ablation_labeling.sh runs/ablation_labeling --only active_d1_b20
 #
 # Outputs: OUT/results.json, OUT/results.md (the table), OUT/ablation.png, OUT/cells/*/report/timelines/*.png
 set -euo pipefail
@@ -23,7 +27,8 @@ if [[ "${TINY:-0}" == "1" ]]; then
 fi
 
 DATA=${DATA:-$OUT/data/sort_blocks}
-"$PY" -m sage_jax.collect --task sort_blocks --episodes "${EPISODES:-157}" --out "$DATA" --workers "${WORKERS:-4}"
+"$PY" -m sage_jax.collect --task sort_blocks --episodes "${EPISODES:-157}" --image_size "${IMAGE_SIZE:-96}" \
+  --out "$DATA" --workers "${WORKERS:-4}"
 exec "$PY" launch/ablation_labeling.py --dataset "$DATA" --out "$OUT" \
   --budgets "${BUDGETS:-2,5,10,20,40}" --deltas "${DELTAS:-0,0.1,0.3,1,1.7,2.3}" --sweep_budget 20 \
   --config "${CONFIG:-configs/autolabel.py}" --encoder_config "${ENCODER_CONFIG:-configs/autolabel.py:encoder}" "${@:2}"

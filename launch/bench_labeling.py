@@ -1,6 +1,9 @@
 """Benchmark of the labeling pipeline: core-set selection time and `apply` throughput -> JSON.
 
     python launch/bench_labeling.py --dataset data/sort_blocks --out bench_labeling.json
+    # 64 px simulator frames on a CPU: the small models with a 56 px crop (the default crop is 84 px)
+    python launch/bench_labeling.py --dataset data/sort_blocks --out bench_labeling.json --batch_episodes 8 \
+        --config configs/autolabel.py:small,crop=56 --encoder_config configs/autolabel.py:encoder,small,crop=56
 
 * core-set: frame features of every episode through the core-set encoder (configs/autolabel.py:encoder,
   untrained weights: the time does not depend on them), then Δ (jitted, blockwise) and the greedy

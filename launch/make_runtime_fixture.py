@@ -26,10 +26,10 @@ from absl import app, flags
 
 FLAGS = flags.FLAGS
 flags.DEFINE_string("out", "tests/fixtures/push_buttons_scene0", "Fixture directory (a checkpoint workdir).")
-flags.DEFINE_string("work", "/tmp/sage_jax_runtime_fixture", "Scratch directory (dataset, full workdir).")
+flags.DEFINE_string("work", "/tmp/sage_jax_runtime_fixture_x0", "Scratch directory (dataset, full workdir).")
 flags.DEFINE_integer("episodes", 12, "Expert demonstrations of the fixed scene.")
 flags.DEFINE_integer("scene_seed", 0, "The scene (button layout, lighting) every demonstration and test uses.")
-flags.DEFINE_integer("steps", 1500, "Training steps.")
+flags.DEFINE_integer("steps", 2000, "Training steps.")
 flags.DEFINE_integer("check_trials", 3, "Closed-loop trials on the scene before the fixture is written.")
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -49,6 +49,7 @@ def fixture_config(dataset: str, steps: int):
     c.model.state.hidden_dim = 64
     c.model.unet.down_dims = (32, 64, 128)
     c.model.unet.step_embed_dim = 32
+    c.diffusion.prediction_type = "sample"
     c.train.batch_size = 32
     c.train.steps = steps
     c.train.lr = 1e-3

@@ -57,6 +57,9 @@ def default_config() -> ml_collections.ConfigDict:
     c.diffusion.beta_schedule = "squaredcos_cap_v2"
     c.diffusion.clip_sample = True
     c.diffusion.sampler = "ddim"  # 'ddim' or 'ddpm'
+    # What the denoiser predicts: 'epsilon' (Diffusion Policy's default) or 'sample' (the clean chunk x0;
+    # far better chunks for a short training budget, see configs/sim_cpu.py). Sampling and CFG run in ε.
+    c.diffusion.prediction_type = "epsilon"
     c.diffusion.inference_steps = 10
     c.diffusion.guidance_scale = 1.0
     c.diffusion.p_drop = 0.2

@@ -31,6 +31,7 @@ class SamplingConfig:
     sampler: str = "ddim"
     clip: bool = True
     initial_stage: int = 0
+    prediction_type: str = "epsilon"  # what the denoiser outputs: 'epsilon' or 'sample' (x0)
 
 
 def initial_carry(model: SAGE, batch: int = 1):
@@ -81,7 +82,8 @@ def policy_step(model: SAGE, schedule: diffusion.Schedule, params, carry, observ
     carry, probs, m, e = stage_step(model, params, carry, observation, cfg, stage_override)
     agnostic = e if model.spec.use_state else None
     chunk = sample_actions(model, params, schedule, m, agnostic, rng, guidance_scale=cfg.guidance_scale,
-                           num_inference_steps=cfg.inference_steps, sampler=cfg.sampler, clip=cfg.clip)
+                           num_inference_steps=cfg.inference_steps, sampler=cfg.sampler, clip=cfg.clip,
+                           prediction_type=cfg.prediction_type)
     return carry, probs, chunk
 
 

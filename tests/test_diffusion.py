@@ -90,3 +90,33 @@ def test_guided_epsilon():
     em, ee = jnp.array([1.0, 2.0]), jnp.array([0.5, 3.0])
     np.testing.assert_allclose(diffusion.guided_epsilon(em, ee, 0.0), em)
     np.testing.assert_allclose(diffusion.guided_epsilon(em, ee, 2.0), [2.0, 0.0])
+
+
+@pytest.mark.parametrize("t", [0, 37, 99])
+def test_sample_prediction_converts_to_the_forward_noise(t):
+    """prediction_type='sample': an output equal to the true x0 converts to exactly the ε that noised it
+    (float64 NumPy from ε = (x_k − √ᾱ_k x0)/√(1 − ᾱ_k)); 'epsilon' passes the output through."""
+    s = diffusion.make_schedule(100)
+    x0 = np.random.default_rng(0).uniform(-1, 1, (3, 16, 4))
+    noise = np.random.default_rng(1).normal(size=x0.shape)
+    xt = diffusion.add_noise(s, jnp.asarray(x0, jnp.float32), jnp.asarray(noise, jnp.float32), jnp.full((3,), t))
+    abar = float(s.alphas_cumprod[t])
+    want = (np.asarray(xt, np.float64) - math.sqrt(abar) * x0) / math.sqrt(1 - abar)
+    got = diffusion.epsilon_from_output(s, "sample", xt, jnp.asarray(x0, jnp.float32), t)
+    np.testing.assert_allclose(np.asarray(got), want, rtol=1e-3, atol=2e-3 if t == 0 else 2e-4)
+    np.testing.assert_allclose(np.asarray(diffusion.epsilon_from_output(s, "epsilon", xt, got, t)), np.asarray(got))
+    assert diffusion.denoiser_target("sample", 1.0, 2.0) == 1.0 and diffusion.denoiser_target("epsilon", 1.0, 2.0) == 2.0
+    with pytest.raises(ValueError, match="prediction_type"):
+        diffusion.denoiser_target("v", 1.0, 2.0)
+
+
+def test_ddim_sampler_recovers_x0_with_an_oracle_x0_predictor():
+    """The samplers run in ε: an x0-predicting denoiser that always answers the true x0 lands on it."""
+    s = diffusion.make_schedule(100)
+    x0 = jnp.clip(jax.random.normal(jax.random.PRNGKey(2), (2, 16, 3)) * 0.3, -1, 1)
+
+    def eps_fn(x, t):
+        return diffusion.epsilon_from_output(s, "sample", x, x0, t)
+
+    out = diffusion.sample_ddim(s, eps_fn, jax.random.normal(jax.random.PRNGKey(3), x0.shape), 10)
+    np.testing.assert_allclose(np.asarray(out), np.asarray(x0), atol=1e-4)

@@ -28,6 +28,14 @@ def test_configs():
     assert not c.model.use_diffusion and c.model.use_state and c.data.episodes == "labeled"
     assert c.data.label_sources == "manual" and c.data.val_fraction == 0 and c.data.soft_label_delta_s == 1.0
     assert not e.model.use_state and e.model.use_diffusion
+    # The auto-label model trains free-running (scheduled sampling ramped to 1) on windows longer than a
+    # soft-label ramp at 10 fps (2δ + 1 frames): it must learn to finish a boundary from its own estimate.
+    for arg in ("", "small"):
+        a = load_config("autolabel.py", arg)
+        assert a.train.state_input == "scheduled_sampling" and a.train.scheduled_sampling_max == 1.0
+        assert a.data.window > 2 * a.data.soft_label_delta_s * 10 + 1
+    assert load_config("autolabel.py", "small,crop=56").data.crop == 56
+    assert load_config("autolabel.py", "small,crop=56,encoder").data.crop == 56
 
 
 def test_select_import_train_apply_report(tmp_path):
@@ -85,3 +93,11 @@ def test_select_import_train_apply_report(tmp_path):
     assert comp["online"]["episodes"] == len(others)
     gt = read_ground_truth(ws, others[1]).stage
     assert comp["online"]["mean_accuracy"] is not None and len(gt) == ws.lengths[others[1]]
+
+
+def test_apply_refuses_a_crop_larger_than_the_frames(tmp_path):
+    loaded = init_from_config(_config(), tiny_workspace(tmp_path / "big", episodes=2, image_size=32))  # crops 28 px
+    ws = tiny_workspace(tmp_path / "small", episodes=2, image_size=16)
+    with pytest.raises(ValueError, match="crops 28 px"):
+        apply_labels(loaded, ws)
+    assert all(ws.read_labels(i) is None or ws.read_labels(i).source != "auto" for i in range(len(ws)))

@@ -24,7 +24,7 @@ from sage_jax.data.dataset import Dataset, Labels
 from sage_jax.inference import episode_recurrence
 from sage_jax.models.sage import transition_fn
 from sage_jax.labeling import smoothing
-from sage_jax.labeling.model_io import LoadedModel
+from sage_jax.labeling.model_io import LoadedModel, check_crop
 from sage_jax.training.offline_eval import bucket, pad_to_bucket
 
 
@@ -97,6 +97,7 @@ def online_probs(loaded: LoadedModel, dataset: Dataset, episodes: Sequence[int],
     """Yield (episode index, stage probs [T, K], transitions [T, K, K]) from the free-running recurrence."""
     run = recurrence or make_recurrence(loaded)
     cams = loaded.spec.cameras
+    check_crop(loaded, dataset)
     order = sorted(episodes, key=lambda i: dataset.lengths[i])
     seen_shapes = set()
     timings = {} if timings is None else timings

@@ -14,7 +14,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from sage_jax.data.dataset import Dataset
-from sage_jax.labeling.model_io import LoadedModel
+from sage_jax.labeling.model_io import LoadedModel, check_crop
 from sage_jax.models.sage import encode_frames
 from sage_jax.training import images as image_ops
 
@@ -51,6 +51,7 @@ def episode_frame_features(loaded: LoadedModel, dataset: Dataset, episodes: Sequ
     episodes = range(len(dataset)) if episodes is None else episodes
     encode = encoder or make_frame_encoder(loaded)
     cams = loaded.spec.cameras
+    check_crop(loaded, dataset)
     out = []
     for i in episodes:
         ep = dataset.load_episode(int(i))

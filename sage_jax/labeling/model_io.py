@@ -55,6 +55,17 @@ def load_model(workdir, step: int | None = None) -> LoadedModel:
                        Path(workdir))
 
 
+def check_crop(loaded: LoadedModel, dataset) -> None:
+    """A centre crop larger than the frames would silently keep a corner strip: refuse it."""
+    crop = int(loaded.sampling.crop)
+    for c in loaded.spec.cameras:
+        h, w = dataset.cameras[c][:2]
+        if crop > min(h, w):
+            raise ValueError(f"{loaded.workdir}: the model crops {crop} px but {dataset.root} camera {c!r} has "
+                             f"{h}x{w} frames; train it with data.crop <= {min(h, w)} "
+                             f"(configs/autolabel.py:crop=N)")
+
+
 def init_from_config(config, dataset, seed: int = 0) -> LoadedModel:
     """A freshly initialised model for ``config`` and ``dataset`` (benchmarks and tests; no training)."""
     from sage_jax.training import builder

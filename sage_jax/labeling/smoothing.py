@@ -13,6 +13,11 @@ The ``io_`` variants use the state network itself as an input–output HMM: fed 
 previous stage i, it gives P(s_t = j | s_{t-1} = i, e_t) for every frame, and the prior only
 says which moves are allowed. Both are chains of log potentials solved by `chain_posterior`
 and `chain_viterbi`.
+
+Caveat of the ``io_`` variants: a network trained with soft labels (δ > 0) learnt to cross a
+boundary as a ramp of mixed previous stages, so fed a one-hot previous stage it advances with only
+about 1/(2δ) per frame; the chain then under-advances (sort_blocks, b = 20, δ = 1 s: 48–72% against
+99% online). They suit hard-label (δ = 0) models; ``forward_backward``/``viterbi`` suit either.
 """
 
 from __future__ import annotations

@@ -1,7 +1,8 @@
 """Diffusion schedule, forward noising, DDPM/DDIM samplers, classifier-free guidance.
 
 Formulas follow DDPM (Ho et al. 2020) and DDIM (Song et al. 2021) as configured by
-Diffusion Policy: ``squaredcos_cap_v2`` betas, ε prediction, x0 clipped to [-1, 1],
+Diffusion Policy: ``squaredcos_cap_v2`` betas, ε prediction (or x0 prediction, ``prediction_type="sample"``,
+converted to ε before the samplers and the guidance), x0 clipped to [-1, 1],
 DDPM ``fixed_small`` variance, DDIM with eta = 0, ``set_alpha_to_one`` and no step offset.
 Every sampler is a ``lax.scan`` over the reverse timesteps carrying (x, rng).
 """
@@ -54,6 +55,30 @@ def add_noise(schedule: Schedule, x0, noise, timesteps):
     """Forward process q(x_k | x_0): x_k = √ᾱ_k x_0 + √(1 − ᾱ_k) ε."""
     abar = schedule.alphas_cumprod[timesteps].reshape((-1,) + (1,) * (x0.ndim - 1))
     return jnp.sqrt(abar) * x0 + jnp.sqrt(1.0 - abar) * noise
+
+
+PREDICTION_TYPES = ("epsilon", "sample")
+
+
+def check_prediction_type(prediction_type: str) -> str:
+    if prediction_type not in PREDICTION_TYPES:
+        raise ValueError(f"diffusion.prediction_type={prediction_type!r}: expected one of {PREDICTION_TYPES}")
+    return prediction_type
+
+
+def denoiser_target(prediction_type: str, x0, noise):
+    """What the denoiser regresses: the noise ε (DDPM's parameterisation) or the clean chunk x0 ("sample")."""
+    return noise if check_prediction_type(prediction_type) == "epsilon" else x0
+
+
+def epsilon_from_output(schedule: Schedule, prediction_type: str, x, output, t):
+    """The denoiser's output as ε: itself for "epsilon"; for "sample" (output = x̂0),
+    ε = (x_k − √ᾱ_k x̂0) / √(1 − ᾱ_k), so the samplers and the guidance below stay in ε."""
+    if check_prediction_type(prediction_type) == "epsilon":
+        return output
+    abar = schedule.alphas_cumprod[t]
+    abar = jnp.reshape(abar, jnp.shape(abar) + (1,) * (x.ndim - jnp.ndim(abar)))
+    return (x - jnp.sqrt(abar) * output) / jnp.sqrt(jnp.maximum(1.0 - abar, 1e-12))
 
 
 def guided_epsilon(eps_state, eps_agnostic, guidance_scale):

@@ -135,11 +135,13 @@ def transition_fn(model: SAGE, params):
 
 
 def epsilon(model: SAGE, params, x, timesteps, cond):
+    """The denoiser's raw output: ε, or x̂0 under diffusion.prediction_type="sample" (see diffusion.epsilon_from_output)."""
     return model.apply({"params": params}, x, timesteps, cond, method=SAGE.epsilon)
 
 
 def sample_actions(model: SAGE, params, schedule: diffusion.Schedule, cond_state, cond_agnostic, rng, *,
-                   guidance_scale: float, num_inference_steps: int, sampler: str = "ddim", clip: bool = True):
+                   guidance_scale: float, num_inference_steps: int, sampler: str = "ddim", clip: bool = True,
+                   prediction_type: str = "epsilon"):
     """Sample normalised action chunks [B, horizon, A] conditioned on m_t (and e_t for guidance).
 
     With ``cond_agnostic`` given and ``guidance_scale`` != 0 both branches run in one batched UNet call
@@ -154,7 +156,8 @@ def sample_actions(model: SAGE, params, schedule: diffusion.Schedule, cond_state
 
     def eps_fn(x, t):
         xb = jnp.concatenate([x, x], 0) if guided else x
-        eps = epsilon(model, params, xb, jnp.full((xb.shape[0],), t, jnp.int32), cond)
+        out = epsilon(model, params, xb, jnp.full((xb.shape[0],), t, jnp.int32), cond)
+        eps = diffusion.epsilon_from_output(schedule, prediction_type, xb, out, t)
         if guided:
             return diffusion.guided_epsilon(eps[:b], eps[b:], guidance_scale)
         return eps

@@ -68,13 +68,19 @@ def policy_spec_from(config, dataset: Dataset) -> PolicySpec:
                       n_action_steps=int(config.model.n_action_steps), horizon=int(config.model.horizon))
 
 
+def diffusion_prediction_type(config) -> str:
+    from sage_jax.models.diffusion import check_prediction_type
+
+    return check_prediction_type(str(config.diffusion.get("prediction_type", "epsilon")))
+
+
 def loss_config_from(config) -> LossConfig:
     t = config.train
     return LossConfig(crop=int(config.data.crop), lambda2=float(t.lambda2), p_drop=float(config.diffusion.p_drop),
                       state_input=str(t.state_input), scheduled_sampling_max=float(t.scheduled_sampling_max),
                       scheduled_sampling_ramp_steps=max(1, int(t.scheduled_sampling_ramp * t.steps)),
-                      stale_prev_prob=float(t.get("stale_prev_prob", 0.0)),
-                      ema_power=float(t.ema_power), ema_max=float(t.ema_max))
+                      ema_power=float(t.ema_power), ema_max=float(t.ema_max),
+                      prediction_type=diffusion_prediction_type(config))
 
 
 def select_episodes(dataset: Dataset, config) -> list[int]:

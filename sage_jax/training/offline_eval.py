@@ -17,7 +17,8 @@ def sampling_config_from(config) -> SamplingConfig:
     d = config.diffusion
     return SamplingConfig(crop=int(config.data.crop), guidance_scale=float(d.guidance_scale),
                           inference_steps=int(d.inference_steps), sampler=str(d.sampler),
-                          clip=bool(d.clip_sample), initial_stage=int(config.data.initial_stage))
+                          clip=bool(d.clip_sample), initial_stage=int(config.data.initial_stage),
+                          prediction_type=str(d.get("prediction_type", "epsilon")))
 
 
 _CACHE: dict = {}
@@ -34,7 +35,8 @@ def _build(model, schedule, cfg: SamplingConfig):
     recurrence = jax.jit(lambda p, i, q: episode_recurrence(model, p, i, q, cfg))
     sample = jax.jit(lambda p, mm, ee, r: sample_actions(
         model, p, schedule, mm, ee, r, guidance_scale=cfg.guidance_scale,
-        num_inference_steps=cfg.inference_steps, sampler=cfg.sampler, clip=cfg.clip))
+        num_inference_steps=cfg.inference_steps, sampler=cfg.sampler, clip=cfg.clip,
+        prediction_type=cfg.prediction_type))
     return recurrence, sample
 
 

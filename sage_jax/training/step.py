@@ -30,9 +30,9 @@ class LossConfig:
     state_input: str = "scheduled_sampling"  # or "teacher_forcing"
     scheduled_sampling_max: float = 0.5
     scheduled_sampling_ramp_steps: int = 1000
-    stale_prev_prob: float = 0.0  # windows that start one stage late and run on their own estimates (0 = off)
     ema_power: float = 0.75
     ema_max: float = 0.9999
+    prediction_type: str = "epsilon"  # the denoiser's target: 'epsilon' (noise) or 'sample' (x0)
 
     def __post_init__(self):
         if self.state_input not in ("scheduled_sampling", "teacher_forcing"):
@@ -54,20 +54,6 @@ def scheduled_sampling_prob(step, cfg: LossConfig):
     return cfg.scheduled_sampling_max * ramp
 
 
-def stale_previous_stage(rng, stage_prev, own, prob: float):
-    """Recovery training: with probability ``prob`` a window starts one stage late (the mass of ŝ_{-1}
-    on stage k moves to k − 1; stage 0 stays) and then runs on the model's own estimates, so the
-    network learns to catch up from the view when its estimate has missed a boundary. A stage never
-    moves to a later one, so the count of repeated, look-alike stages is never taught to come from vision.
-
-    stage_prev [B, K], own bool [B, L] -> (stage_prev, own).
-    """
-    b, k = stage_prev.shape
-    late = jax.random.bernoulli(rng, prob, (b,))
-    back = jnp.eye(k, k=-1, dtype=stage_prev.dtype).at[0, 0].set(1.0)  # back[i, max(i − 1, 0)] = 1
-    return jnp.where(late[:, None], stage_prev @ back, stage_prev), own | late[:, None]
-
-
 def compute_loss(params, batch, rng, step, *, model: SAGE, schedule: diffusion.Schedule, cfg: LossConfig,
                  train: bool = True):
     spec = model.spec
@@ -80,10 +66,7 @@ def compute_loss(params, batch, rng, step, *, model: SAGE, schedule: diffusion.S
     metrics = {}
     if spec.use_state:
         own = jax.random.bernoulli(k_ss, scheduled_sampling_prob(step, cfg), (b, length)) if train else None
-        stage_prev = batch["stage_prev"]
-        if train and cfg.stale_prev_prob > 0:
-            stage_prev, own = stale_previous_stage(jax.random.fold_in(k_ss, 1), stage_prev, own, cfg.stale_prev_prob)
-        m, logits, _ = state_recurrence(transition_fn(model, params), e, stage_prev, batch["stage"], own)
+        m, logits, _ = state_recurrence(transition_fn(model, params), e, batch["stage_prev"], batch["stage"], own)
         l_state = state_loss(logits, batch["stage"])
         drop = jax.random.bernoulli(k_drop, cfg.p_drop, (b, n_diff, 1)) if train else jnp.zeros((b, n_diff, 1), bool)
         cond = jnp.where(drop, e[:, -n_diff:], m[:, -n_diff:])
@@ -99,8 +82,8 @@ def compute_loss(params, batch, rng, step, *, model: SAGE, schedule: diffusion.S
     noise = jax.random.normal(k_noise, actions.shape, actions.dtype)
     timesteps = jax.random.randint(k_t, (actions.shape[0],), 0, schedule.num_train_timesteps)
     noisy = diffusion.add_noise(schedule, actions, noise, timesteps)
-    eps = epsilon(model, params, noisy, timesteps, cond.reshape(b * n_diff, d))
-    l_diff = jnp.mean((eps - noise) ** 2)
+    out = epsilon(model, params, noisy, timesteps, cond.reshape(b * n_diff, d))
+    l_diff = jnp.mean((out - diffusion.denoiser_target(cfg.prediction_type, actions, noise)) ** 2)
     loss = l_state + cfg.lambda2 * l_diff
     metrics.update(loss=loss, diffusion_loss=l_diff)
     return loss, metrics
