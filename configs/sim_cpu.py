@@ -29,9 +29,10 @@ def get_config(arg=None):
     c.model.unet.down_dims = (64, 128, 256)
     c.model.unet.step_embed_dim = 64
     # x0 ("sample") prediction: within this CPU budget an ε-predicting denoiser stays far from the
-    # demonstrations (open-loop replay: 52-64 mm per action on its own 12 training demonstrations after
-    # 2000 steps, against 11-19 mm for x0 prediction; launch/open_loop_error.py). configs/sim_gpu.py keeps
-    # Diffusion Policy's ε. Sampling and the guidance run in ε either way (diffusion.epsilon_from_output).
+    # demonstrations (open-loop replay on 12 demonstrations of one scene: 52-64 mm per action after 2000
+    # steps, against 11-19 mm for x0 prediction after 4000; launch/open_loop_error.py). On random scenes
+    # neither has solved push_buttons at this size yet (RESULTS.md). configs/sim_gpu.py keeps Diffusion
+    # Policy's ε. Sampling and the guidance run in ε either way (diffusion.epsilon_from_output).
     c.diffusion.prediction_type = "sample"
     c.train.batch_size = 32
     c.train.steps = 6000
