@@ -20,7 +20,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import select
 import subprocess
 import sys
 import tempfile
@@ -31,11 +30,12 @@ from typing import Optional
 import numpy as np
 
 from sage_jax.runtime.backends.base import RobotState
+from sage_jax.runtime import safety
 from sage_jax.runtime.safety import RuntimeFault, SafetyLimits
-from sage_jax.runtime.supervisor import Supervisor
+from sage_jax.runtime.supervisor import Supervisor, check_camera_error, check_frame_age, check_inference_time
 
 # slots of the shared page
-STOP, INFERENCE_START, INFERENCE_BUDGET, FRAME_TIME, MAX_FRAME_AGE, CYCLES, CHILD_ALIVE = range(7)
+STOP, INFERENCE_START, INFERENCE_BUDGET, FRAME_TIME, MAX_FRAME_AGE = range(5)
 PAGE_SLOTS = 16
 START_TIMEOUT_S = 40.0
 RELAY_PERIOD_S = 0.001
@@ -47,8 +47,6 @@ def _page(path: str, create: bool) -> np.memmap:
     if create:
         page[:] = np.nan
         page[STOP] = 0.0
-        page[CYCLES] = 0.0
-        page[CHILD_ALIVE] = 0.0
     return page
 
 
@@ -69,16 +67,14 @@ class SharedSupervisor(Supervisor):
         return self.finished.is_set()
 
     def watch(self, now: float) -> None:
+        """The policy process's watchdog inputs, read from the page (NaN: not set / not watched)."""
         p = self.page
         t0, budget = float(p[INFERENCE_START]), float(p[INFERENCE_BUDGET])
-        if math.isfinite(t0) and math.isfinite(budget) and now - t0 > budget:
-            raise RuntimeFault("inference_over_budget",
-                               f"policy step running for {1e3 * (now - t0):.0f} ms, over the budget of "
-                               f"{1e3 * budget:.0f} ms (--inference_budget)")
+        if math.isfinite(budget):
+            check_inference_time(now, t0 if math.isfinite(t0) else None, budget)
         ft, max_age = float(p[FRAME_TIME]), float(p[MAX_FRAME_AGE])
-        if math.isfinite(ft) and math.isfinite(max_age) and now - ft > max_age:
-            raise RuntimeFault("camera_stale", f"camera: newest frame is {1e3 * (now - ft):.0f} ms old, over "
-                                               f"--max_frame_age {1e3 * max_age:.0f} ms")
+        if math.isfinite(ft) and math.isfinite(max_age):
+            check_frame_age("camera", now - ft, max_age)
 
 
 def _child_main(argv) -> int:
@@ -118,13 +114,12 @@ def _child_main(argv) -> int:
     g = args.get("gripper")
 
     def gripper(io, r):
-        return DigitalOutputGripper(io, r, pin=g["pin"], tool=g["tool"], open_width=g["open_width"],
-                                    closed_width=g["closed_width"])
+        return DigitalOutputGripper(io, r, **g)
 
     backend = UR5Backend(args["host"], gripper_factory=gripper if g else None, **args["backend"])
     try:
         backend.connect()
-        st = backend.state()
+        backend.state()  # the controller answers
     except RuntimeFault as f:
         send(ev="connect_failed", kind=f.kind, message=f.message)
         backend.shutdown()
@@ -133,9 +128,7 @@ def _child_main(argv) -> int:
         send(ev="connect_failed", kind="exception", message=f"{type(e).__name__}: {e}")
         backend.shutdown()
         return 3
-    send(ev="connected", servo_frequency=backend.servo_frequency, pacing=backend.pacing,
-         pacing_note=backend.pacing_note, pose=st.tcp_pose.tolist(), width=st.gripper_width)
-    page[CHILD_ALIVE] = 1.0
+    send(ev="connected", servo_frequency=backend.servo_frequency, pacing_note=backend.pacing_note)
 
     sup = SharedSupervisor(page)
     limits = SafetyLimits(**args["limits"])
@@ -180,14 +173,13 @@ def _child_main(argv) -> int:
     send(ev="stopped", fault=None if fault is None else {"kind": fault.kind, "message": fault.message},
          fault_time=sup.fault_time, finish_reason=sup.finish_reason, stop_sent_at=servo.stop_sent_at,
          stop_returned_at=servo.stop_returned_at, stop_ack=servo.stop_ack, error_trace=servo.error_trace,
-         periods_ms=(1e3 * servo.periods()).round(4).tolist(), rt_status=servo.rt_status, started=started.is_set(),
+         periods_ms=(1e3 * servo.periods()).round(4).tolist(), rt_status=servo.rt_status,
          **{f"{k}_ms": (1e3 * v).round(4).tolist() for k, v in servo.cycle_times().items()})
     if not started.is_set():
         backend.stop_motion()
     shutdown_requested.wait()
     done = backend.shutdown()
     send(ev="shutdown", done=done)
-    page[CHILD_ALIVE] = 0.0
     try:  # the page's file goes with the process that used it last (the policy process may be gone)
         os.unlink(args["page"])
     except OSError:
@@ -215,35 +207,25 @@ class ServoProcess:
         self.stop_sent_at = self.stop_returned_at = self.stop_ack = None
         self.error_trace: Optional[str] = None
         self.rt_status = "?"
-        self.last_target: Optional[np.ndarray] = None
         self._periods = np.zeros(0)
-        self._relay: Optional[threading.Thread] = None
+        self._cycle_ms: dict = {}
         owner.servo = self
         supervisor.add_stop_listener(owner.request_stop)
 
     # -- API of ServoLoop
     def schedule(self, times, poses) -> None:
-        from sage_jax.runtime import safety
-
         poses = np.asarray(poses, np.float64)
         for i, p in enumerate(poses):  # the same checks as in-process, raised here in the policy loop
             safety.clamp_to_workspace(p, self.limits, f"action {i} of the new chunk")
         self.owner.send(op="schedule", times=[float(t) for t in times], poses=poses.tolist())
 
     def rehome(self, pose7) -> None:
-        from sage_jax.runtime import safety
-
         pose7 = safety.check_finite(pose7, "rehome pose")
         self.owner.send(op="rehome", pose=np.asarray(pose7, np.float64).tolist())
-        self.last_target = pose7
 
     def start(self, initial_pose7) -> None:
-        from sage_jax.runtime import safety
-
         initial = safety.check_finite(initial_pose7, "initial robot state")
-        self.last_target = initial
-        self._relay = threading.Thread(target=self._relay_loop, name="servo-relay", daemon=True)
-        self._relay.start()
+        threading.Thread(target=self._relay_loop, name="servo-relay", daemon=True).start()
         self.owner.send(op="start", pose=np.asarray(initial, np.float64).tolist())
 
     def join(self, timeout: Optional[float] = None) -> bool:
@@ -257,7 +239,7 @@ class ServoProcess:
         return self._periods / 1e3
 
     def cycle_times(self) -> dict:
-        return {k: v / 1e3 for k, v in getattr(self, "_cycle_ms", {}).items()}
+        return {k: v / 1e3 for k, v in self._cycle_ms.items()}
 
     # -- from the servo process
     def _on_stopped(self, msg: dict) -> None:
@@ -280,8 +262,10 @@ class ServoProcess:
             if cam is None:
                 page[FRAME_TIME] = math.nan
             else:
-                if cam.error is not None:
-                    sup.raise_fault(RuntimeFault("camera_stale", f"{cam.name}: capture failed: {cam.error}"))
+                try:
+                    check_camera_error(cam)
+                except RuntimeFault as f:
+                    sup.raise_fault(f)
                 page[FRAME_TIME] = now - cam.age(now)
             time.sleep(RELAY_PERIOD_S)
 
@@ -291,7 +275,8 @@ class UR5ProcessBackend:
 
     This process keeps only an RTDE receive interface for ``state()`` (TCP pose, gripper read-back);
     the control and IO interfaces, ``servoL``, the health checks and ``servoStop`` live in the servo
-    process. ``servo_loop(limits, supervisor)`` returns the :class:`ServoProcess` handle."""
+    process. ``servo_loop(limits, supervisor)`` returns the :class:`ServoProcess` handle. ``gripper``
+    holds DigitalOutputGripper's keyword arguments (pin, tool, open_width, closed_width), or None."""
 
     name = "ur5"
 
@@ -315,7 +300,6 @@ class UR5ProcessBackend:
         self._proc: Optional[subprocess.Popen] = None
         self._page_path: Optional[str] = None
         self.page: Optional[np.memmap] = None
-        self._limits_for_child: Optional[dict] = None
         self._write_lock = threading.Lock()
         self._reader: Optional[threading.Thread] = None
         self._supervisor: Optional[Supervisor] = None
@@ -340,9 +324,7 @@ class UR5ProcessBackend:
         if self._gripper is not None:
             from sage_jax.runtime.gripper import DigitalOutputGripper
 
-            g = self._gripper
-            self.gripper_reader = DigitalOutputGripper(None, self.r, pin=g["pin"], tool=g["tool"],
-                                                       open_width=g["open_width"], closed_width=g["closed_width"])
+            self.gripper_reader = DigitalOutputGripper(None, self.r, **self._gripper)
 
     def servo_loop(self, limits: SafetyLimits, supervisor: Supervisor, rt_priority: Optional[int] = None) -> ServoProcess:
         """Start the servo process (control script upload, watchdog, gripper IO) and return its handle."""

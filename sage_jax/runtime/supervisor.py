@@ -83,16 +83,27 @@ class Supervisor:
 
     def watch(self, now: float) -> None:
         """Called by the servo thread every cycle; raises the fault it finds."""
-        t0 = self._inference_start
-        if t0 is not None and now - t0 > self.inference_budget:
-            raise RuntimeFault("inference_over_budget",
-                               f"policy step running for {1e3 * (now - t0):.0f} ms, over the budget of "
-                               f"{1e3 * self.inference_budget:.0f} ms (--inference_budget)")
+        check_inference_time(now, self._inference_start, self.inference_budget)
         cam = self.camera
         if cam is not None:
-            if cam.error is not None:
-                raise RuntimeFault("camera_stale", f"{cam.name}: capture failed: {cam.error}")
-            age = cam.age(now)
-            if age > self.max_frame_age:
-                raise RuntimeFault("camera_stale", f"{cam.name}: newest frame is {1e3 * age:.0f} ms old, over "
-                                                   f"--max_frame_age {1e3 * self.max_frame_age:.0f} ms")
+            check_camera_error(cam)
+            check_frame_age(cam.name, cam.age(now), self.max_frame_age)
+
+
+# The watchdogs, shared by this supervisor and the servo process's (servo_process.SharedSupervisor).
+def check_inference_time(now: float, started: Optional[float], budget: float) -> None:
+    """inference_over_budget if the policy step that began at ``started`` (None: none running) is over budget."""
+    if started is not None and now - started > budget:
+        raise RuntimeFault("inference_over_budget", f"policy step running for {1e3 * (now - started):.0f} ms, over "
+                                                    f"the budget of {1e3 * budget:.0f} ms (--inference_budget)")
+
+
+def check_camera_error(cam) -> None:
+    if cam.error is not None:
+        raise RuntimeFault("camera_stale", f"{cam.name}: capture failed: {cam.error}")
+
+
+def check_frame_age(name: str, age: float, max_age: float) -> None:
+    if age > max_age:
+        raise RuntimeFault("camera_stale", f"{name}: newest frame is {1e3 * age:.0f} ms old, over "
+                                           f"--max_frame_age {1e3 * max_age:.0f} ms")
