@@ -61,7 +61,7 @@ class Policy:
             inference_steps=int(d["inference_steps"] if inference_steps is None else inference_steps),
             sampler=str(d["sampler"]), clip=bool(d["clip_sample"]),
             initial_stage=int(config["data"].get("initial_stage", 0)),
-            prediction_type=str(d.get("prediction_type", "epsilon")))
+            prediction_type=diffusion.prediction_type_of(d))
         schedule = diffusion.make_schedule(int(d["train_timesteps"]), str(d["beta_schedule"]))
         return cls(model, params, DataTransform.from_json(assets["transform"]), spec, sampling, schedule, config,
                    seed=seed, checkpoint_step=step)

@@ -66,6 +66,12 @@ def check_prediction_type(prediction_type: str) -> str:
     return prediction_type
 
 
+def prediction_type_of(diffusion_config) -> str:
+    """``diffusion.prediction_type`` of a config section (ConfigDict or the checkpoint's JSON dict), checked;
+    checkpoints written before the option existed are 'epsilon'."""
+    return check_prediction_type(str(diffusion_config.get("prediction_type", "epsilon")))
+
+
 def denoiser_target(prediction_type: str, x0, noise):
     """What the denoiser regresses: the noise ε (DDPM's parameterisation) or the clean chunk x0 ("sample")."""
     return noise if check_prediction_type(prediction_type) == "epsilon" else x0

@@ -9,6 +9,7 @@ import numpy as np
 
 from sage_jax.data.dataset import Dataset
 from sage_jax.data.transforms import model_dim
+from sage_jax.models import diffusion
 from sage_jax.models.sage import ModelSpec
 from sage_jax.policy_api import PolicySpec
 from sage_jax.training.step import LossConfig
@@ -68,19 +69,13 @@ def policy_spec_from(config, dataset: Dataset) -> PolicySpec:
                       n_action_steps=int(config.model.n_action_steps), horizon=int(config.model.horizon))
 
 
-def diffusion_prediction_type(config) -> str:
-    from sage_jax.models.diffusion import check_prediction_type
-
-    return check_prediction_type(str(config.diffusion.get("prediction_type", "epsilon")))
-
-
 def loss_config_from(config) -> LossConfig:
     t = config.train
     return LossConfig(crop=int(config.data.crop), lambda2=float(t.lambda2), p_drop=float(config.diffusion.p_drop),
                       state_input=str(t.state_input), scheduled_sampling_max=float(t.scheduled_sampling_max),
                       scheduled_sampling_ramp_steps=max(1, int(t.scheduled_sampling_ramp * t.steps)),
                       ema_power=float(t.ema_power), ema_max=float(t.ema_max),
-                      prediction_type=diffusion_prediction_type(config))
+                      prediction_type=diffusion.prediction_type_of(config.diffusion))
 
 
 def select_episodes(dataset: Dataset, config) -> list[int]:

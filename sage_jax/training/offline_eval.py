@@ -10,6 +10,7 @@ import numpy as np
 from sage_jax.data.dataset import Dataset
 from sage_jax.data.transforms import DataTransform
 from sage_jax.inference import SamplingConfig, episode_recurrence
+from sage_jax.models import diffusion
 from sage_jax.models.sage import sample_actions
 
 
@@ -18,7 +19,7 @@ def sampling_config_from(config) -> SamplingConfig:
     return SamplingConfig(crop=int(config.data.crop), guidance_scale=float(d.guidance_scale),
                           inference_steps=int(d.inference_steps), sampler=str(d.sampler),
                           clip=bool(d.clip_sample), initial_stage=int(config.data.initial_stage),
-                          prediction_type=str(d.get("prediction_type", "epsilon")))
+                          prediction_type=diffusion.prediction_type_of(d))
 
 
 _CACHE: dict = {}
