@@ -14,7 +14,6 @@ import argparse
 import json
 import os
 import platform
-import resource
 import statistics
 import subprocess
 import sys
@@ -24,9 +23,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-
-def peak_rss_mb() -> float:
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+from sage_jax.training import host_memory  # noqa: E402  (no jax import at module level)
 
 
 def summarize(times):
@@ -97,9 +94,13 @@ def part_train(config, batch: int, iters: int, warmup: int, use_state: bool) -> 
     crop = config.data.crop
     config.train.steps = 1000
     tx = make_optimizer(config.train)
-    params = init_params(model, jax.random.PRNGKey(0), {"camera0": (crop, crop, 3)})
-    counts = param_counts(params)
-    state = create_train_state(params, tx)
+    # as sage_jax.training.loop does: the whole train state made by one jitted program, then the
+    # heap freed by initialisation (and below, by compilation) handed back to the OS
+    state = jax.jit(lambda r: create_train_state(init_params(model, r, {"camera0": (crop, crop, 3)}), tx))(
+        jax.random.PRNGKey(0))
+    counts = param_counts(state.params)
+    host_memory.release_freed_memory()
+    rss_state = host_memory.rss_mb()
     rng = np.random.default_rng(0)
     frames = s.n_obs_steps  # window L = 1
     b = {"images": {"camera0": jnp.asarray(rng.integers(0, 255, (batch, frames, 96, 96, 3), dtype=np.uint8))},
@@ -116,18 +117,27 @@ def part_train(config, batch: int, iters: int, warmup: int, use_state: bool) -> 
     cost = compiled.cost_analysis()
     cost = cost[0] if isinstance(cost, (list, tuple)) else cost
     flops = float(cost.get("flops", float("nan"))) if cost else float("nan")
-    times = []
+    mem = compiled.memory_analysis()
+    xla_mb = ({"arguments": round(mem.argument_size_in_bytes / 2 ** 20, 1),
+               "temporaries": round(mem.temp_size_in_bytes / 2 ** 20, 1)} if mem is not None else None)
+    peak_compile = host_memory.peak_rss_mb()
+    host_memory.release_freed_memory()
+    times, rss_steps = [], []
     for i in range(warmup + iters):
         t0 = time.perf_counter()
         state, metrics = compiled(state, b, key)
         jax.block_until_ready(metrics)
+        rss_steps.append(host_memory.rss_mb())
         if i >= warmup:
             times.append(time.perf_counter() - t0)
     summary = summarize(times)
     return {"batch": batch, "use_state": use_state, "compile_s": round(compile_s, 1), **summary,
             "samples_per_s": round(batch / (summary["median_ms"] / 1e3), 2), "flops_per_step": flops,
             "achieved_gflops": round(flops / (summary["median_ms"] / 1e3) / 1e9, 1), "params": counts,
-            "peak_rss_mb": round(peak_rss_mb(), 1)}
+            "peak_rss_mb": round(host_memory.peak_rss_mb(), 1),
+            "rss_mb": {"train_state": round(rss_state, 1), "peak_through_compile": round(peak_compile, 1),
+                       "training_max": round(max(rss_steps), 1)},
+            "xla_buffers_mb": xla_mb}
 
 
 def part_infer(config, iters: int, warmup: int, guided: bool) -> dict:
@@ -140,7 +150,8 @@ def part_infer(config, iters: int, warmup: int, guided: bool) -> dict:
 
     model = build(config, True)
     crop = config.data.crop
-    params = init_params(model, jax.random.PRNGKey(0), {"camera0": (crop, crop, 3)})
+    params = jax.jit(lambda r: init_params(model, r, {"camera0": (crop, crop, 3)}))(jax.random.PRNGKey(0))
+    host_memory.release_freed_memory()
     schedule = diffusion.make_schedule(100)
     cfg = SamplingConfig(crop=crop, guidance_scale=1.0 if guided else 0.0, inference_steps=10)
     rng = np.random.default_rng(0)
@@ -157,7 +168,7 @@ def part_infer(config, iters: int, warmup: int, guided: bool) -> dict:
         chunk.block_until_ready()
         if i >= warmup:
             times.append(time.perf_counter() - t0)
-    return {"guided": guided, "ddim_steps": 10, "batch": 1, **summarize(times), "peak_rss_mb": round(peak_rss_mb(), 1)}
+    return {"guided": guided, "ddim_steps": 10, "batch": 1, **summarize(times), "peak_rss_mb": round(host_memory.peak_rss_mb(), 1)}
 
 
 def run_part(args_list) -> dict:

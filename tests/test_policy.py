@@ -54,3 +54,19 @@ def test_injected_stage_changes_the_action_at_an_ambiguous_frame(policy, synthet
         finals.append(out.action_chunk[-1, 0])  # x after n_action_steps
     # stage 0 heads for the left target, stage 2 for the right one
     assert finals[0] < finals[1] < finals[2], finals
+
+
+def test_chunked_episode_encoder_equals_one_call(policy, synthetic_dataset):
+    import jax.numpy as jnp
+    from sage_jax.inference import _prep, encode_frames_chunked
+    from sage_jax.models.sage import encode_frames
+
+    ep = synthetic_dataset.load_episode(0)
+    t = min(ep.length, 23)  # 2 x 23 = 46 frames: five chunks of 10, the last one padded
+    images = {"camera0": jnp.asarray(np.stack([np.asarray(ep.rgb["camera0"][:t])] * 2))}
+    proprio = jnp.asarray(np.stack([policy.transform.proprio_in(np.asarray(ep.proprio[:t]))] * 2), jnp.float32)
+    crop = policy.sampling.crop
+    whole = encode_frames(policy.model, policy.params, _prep(images, crop), proprio)
+    chunked = encode_frames_chunked(policy.model, policy.params, images, proprio, crop, chunk=10)
+    assert chunked.shape == whole.shape == (2, t, policy.model.spec.frame_feature_dim)
+    np.testing.assert_allclose(np.asarray(chunked), np.asarray(whole), rtol=1e-5, atol=1e-5)

@@ -41,6 +41,8 @@ def test_resume_continues_and_matches_uninterrupted(tmp_path, synthetic_dataset)
     full, resumed = losses(tmp_path / "a"), losses(tmp_path / "b")
     assert sorted(resumed) == list(range(1, 7))
     np.testing.assert_allclose([resumed[s] for s in range(4, 7)], [full[s] for s in range(4, 7)], rtol=1e-6)
+    rows = [json.loads(line) for line in (tmp_path / "b" / "metrics.jsonl").read_text().splitlines()]
+    assert all(50 < r["host_rss_mb"] < 64_000 for r in rows)  # the process's resident size, logged each time
     cfg = json.loads((tmp_path / "b" / "config.json").read_text())
     assert cfg["train"]["steps"] == 6 and cfg["dataset"] == str(synthetic_dataset.root)
     # A changed architecture in the same workdir is refused, naming the key.

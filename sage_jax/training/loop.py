@@ -22,7 +22,7 @@ from sage_jax.data.transforms import DataTransform
 from sage_jax.labeling.soft_labels import delta_frames
 from sage_jax.models import diffusion
 from sage_jax.models.sage import SAGE, init_params
-from sage_jax.training import builder, sharding
+from sage_jax.training import builder, host_memory, sharding
 from sage_jax.training.checkpoint import Checkpointer, abstract_like
 from sage_jax.training.metrics import MetricWriter, Progress
 from sage_jax.training.optimizer import learning_rate_schedule, make_optimizer
@@ -135,6 +135,7 @@ def train_and_evaluate(config, workdir) -> dict:
         logging.info("resumed from %s at step %d", ckpt.directory, latest)
     else:
         state = jax.jit(init_state, out_shardings=state_sharding)(init_rng)
+    host_memory.release_freed_memory()
     n_params = sum(int(np.prod(x.shape)) for x in jax.tree.leaves(abstract_state.params))
     logging.info("model: %s parameters; %d train / %d held-out episodes; %d windows; devices %d x %s",
                  f"{n_params:,}", len(train_eps), len(val_eps), len(sampler), jax.device_count(),
@@ -173,6 +174,9 @@ def train_and_evaluate(config, workdir) -> dict:
             batch = sharding.put_batch(prefetch.next(step), mesh)
             state, metrics = train_step(state, batch, train_rng)
             step += 1
+            if step == start + 1:  # the compiler's freed heap, back to the OS for the rest of the run
+                jax.block_until_ready(metrics)
+                host_memory.release_freed_memory()
             log_now = step % int(config.train.log_every) == 0 or step == stop_at
             ckpt_now = step % int(config.train.checkpoint_every) == 0 or step == stop_at
             if log_now or ckpt_now:
@@ -184,7 +188,8 @@ def train_and_evaluate(config, workdir) -> dict:
                         f"checkpoint is step {last_saved} in {ckpt.directory}. Lower train.lr or check the data.")
             if log_now:
                 rate, eta = progress.update(step)
-                writer.write(step, {**values, "steps_per_s": rate if rate == rate else 0.0})
+                writer.write(step, {**values, "steps_per_s": rate if rate == rate else 0.0,
+                                    "host_rss_mb": host_memory.rss_mb()})
                 if is_chief:
                     logging.info("step %d/%d loss %.4f (state %.4f, diffusion %.4f) %.2f steps/s ETA %s", step,
                                  total, float(values["loss"]), float(values.get("state_loss", 0.0)),
