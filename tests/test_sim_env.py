@@ -99,3 +99,19 @@ def test_distracting_variants_add_unseen_colours():
     assert env.has_body("yellow_0") and env.has_body("green_0")
     env = make_env("wipe_dish:distracting", image_size=48)
     assert env.has_body("distractor_green")
+
+
+def test_every_button_is_in_the_wrist_view_at_the_home_pose():
+    # A policy sees only its last frames, so it can find the next button only if it is in view from the
+    # pose the expert returns to between presses (the home pose).
+    env = make_env("push_buttons:distracting", image_size=32)
+    try:
+        for seed in range(30):
+            env.reset(seed=seed)
+            for b, p in env.task.positions.items():
+                uv = env.camera_uv(p + [0, 0, 0.04])
+                assert np.all(np.abs(uv) < 0.9), (seed, b, uv)
+        env.reset(seed=0)
+        assert np.isnan(env.camera_uv(env.tcp_matrix()[:3, 3] + [0, 0, 0.5])).all()  # above the camera
+    finally:
+        env.close()

@@ -239,6 +239,16 @@ class SimEnv:
     def tcp_pose(self) -> np.ndarray:
         return kin.matrix_to_pose(self.arm.tcp())
 
+    def camera_uv(self, point) -> np.ndarray:
+        """Where a world point appears in the wrist camera's image: (u, v) in [-1, 1] across the image
+        (u right, v up) when in view; NaN behind the camera. Square images (fovy spans both axes)."""
+        pos, rot = self.data.cam_xpos[self._cam_id], self.data.cam_xmat[self._cam_id].reshape(3, 3)
+        v = rot.T @ (np.asarray(point, np.float64) - pos)  # camera frame: x right, y up, looking along -z
+        if v[2] >= 0:
+            return np.full(2, np.nan)
+        f = 1.0 / np.tan(np.deg2rad(self.model.cam_fovy[self._cam_id]) / 2)
+        return np.array([-f * v[0] / v[2], -f * v[1] / v[2]])
+
     def tcp_matrix(self) -> np.ndarray:
         return self.arm.tcp()
 

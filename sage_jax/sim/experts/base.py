@@ -61,6 +61,7 @@ class WaypointExpert:
         self.queue: list[Waypoint] = []
         T = env.tcp_matrix()
         self.cmd = T[:3, 3].copy()
+        self.home = T[:3, 3].copy()  # the TCP position at reset (the arm's home pose, jittered)
         self.yaw = float(np.arctan2(T[1, 0], T[0, 0]) - np.arctan2(R_DOWN[1, 0], R_DOWN[0, 0]))
         self.yaw = float((self.yaw + np.pi) % (2 * np.pi) - np.pi)
         self.width = env.gripper_width()

@@ -1,7 +1,8 @@
-"""Expert for push_buttons: hover over the next button, press it, come back up to the same hover.
+"""Expert for push_buttons: from the survey pose (the home pose, where the wrist camera sees every
+button) go to the next button, press it, come back up to the same hover, and return to the survey pose.
 
-The hover before a press and the hover after it are the ambiguous moments: the button
-has sprung back and the view is the same, only the stage differs.
+The hover before a press and the hover after it, and the survey pose between presses, are the ambiguous
+moments: the buttons have sprung back and the view is the same, only the stage differs.
 """
 
 from __future__ import annotations
@@ -31,3 +32,6 @@ class PushButtonsExpert(WaypointExpert):
                 tag="press")
         self.go(np.r_[xy, hover + float(self.rng.uniform(-0.005, 0.005))], CLOSED, 0.09,
                 pause=self.maybe_pause(0.5, 3))
+        if task.completed + 1 < task.num_stages:  # back to where the next button is in view
+            survey = self.home + np.r_[self.jitter(0.015), float(self.rng.uniform(-0.015, 0.01))]
+            self.go(survey, CLOSED, 0.2, yaw=float(self.rng.uniform(-0.1, 0.1)), pause=self.maybe_pause(0.3, 3))

@@ -26,12 +26,17 @@ TRAVEL = 0.012
 PRESS_DEPTH = 0.008  # depression that counts as a press
 REARM_DEPTH = 0.003
 SPRING_SPEED = 0.08  # m/s return speed
+# Where buttons go: the table area the wrist camera sees, with a 15 % border, from the home pose (TCP near
+# (-0.35, -0.10, 0.28)), where the expert returns between presses. A policy that sees only its last
+# n_obs_steps frames can find the next button only if it is in view (the expert reads positions from state).
+X_RANGE = (-0.62, -0.38)
+Y_RANGE = (-0.28, 0.08)
 
 
 class PushButtons(Task):
     name = "push_buttons"
     stage_names = ("press_yellow", "press_pink", "press_blue")
-    max_steps = 300
+    max_steps = 400
 
     @property
     def buttons(self) -> tuple[str, ...]:
@@ -50,7 +55,7 @@ class PushButtons(Task):
         return "\n".join(out)
 
     def reset(self, rng: np.random.Generator) -> None:
-        xy = sample_positions(rng, len(self.buttons), 0.13, x_range=(-0.62, -0.36), y_range=(-0.24, 0.24))
+        xy = sample_positions(rng, len(self.buttons), 0.13, x_range=X_RANGE, y_range=Y_RANGE)
         self.positions = {b: np.array([p[0], p[1], 0.0]) for b, p in zip(self.buttons, xy)}
         self.depression = {b: 0.0 for b in self.buttons}
         self.armed = {b: True for b in self.buttons}
