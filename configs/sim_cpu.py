@@ -18,7 +18,11 @@ def get_config(arg=None):
     args = parse_arg(arg, quick=False, tiny=False)
     c = default_config()
     c.data.window = 4
-    c.data.crop = 56  # of 64 x 64 images
+    # No random crop: with a wrist camera only and absolute TCP targets, a crop's unknown offset is a
+    # position error. At the survey height (0.28 m) a pixel of a 64 px image spans ~7 mm, so the usual
+    # ±4 px crop of 56 from 64 would blur where the next button is by up to ±28 mm, more than the
+    # button's 24 mm radius (push_buttons misses of 25-80 mm were measured with it).
+    c.data.crop = 0
     c.model.vision.widths = (16, 32, 64, 128)
     c.model.vision.blocks = (1, 1, 1, 1)
     c.model.vision.stem_kernel = 3
