@@ -94,7 +94,7 @@ def encode_frames_chunked(model: SAGE, params, images: Mapping[str, jax.Array], 
                           chunk: int = ENCODE_CHUNK):
     """`encode_frames` of uint8 frames {cam: [B, T, H, W, 3]}, [B, T, P] -> [B, T, F], cropped and run
     ``chunk`` frames at a time (``lax.map``), the last chunk padded. Same result as one call; on a CPU the
-    smaller activations stay in cache (apply: ~1.3x the frames/s of one call over 2,560 frames)."""
+    smaller activations stay in cache (label apply, 8 episodes a call: 5,575 against 4,695 frames/s)."""
     b, t = proprio.shape[:2]
     n = b * t
     if n <= chunk:
