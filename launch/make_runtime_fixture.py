@@ -26,16 +26,17 @@ from absl import app, flags
 
 FLAGS = flags.FLAGS
 flags.DEFINE_string("out", "tests/fixtures/push_buttons_scene0", "Fixture directory (a checkpoint workdir).")
-flags.DEFINE_string("work", "/tmp/sage_jax_runtime_fixture_x0", "Scratch directory (dataset, full workdir).")
+flags.DEFINE_string("work", "/tmp/sage_jax_runtime_fixture", "Scratch directory (dataset, full workdir).")
 flags.DEFINE_integer("episodes", 12, "Expert demonstrations of the fixed scene.")
 flags.DEFINE_integer("scene_seed", 0, "The scene (button layout, lighting) every demonstration and test uses.")
 flags.DEFINE_integer("steps", 2000, "Training steps.")
 flags.DEFINE_integer("check_trials", 3, "Closed-loop trials on the scene before the fixture is written.")
+flags.DEFINE_enum("action_frame", "absolute", ["absolute", "relative"], "data.action_frame of the fixture policy.")
 
 ROOT = Path(__file__).resolve().parent.parent
 
 
-def fixture_config(dataset: str, steps: int):
+def fixture_config(dataset: str, steps: int, action_frame: str = "absolute"):
     sys.path.insert(0, str(ROOT))
     from configs.sim_cpu import get_config
 
@@ -50,6 +51,7 @@ def fixture_config(dataset: str, steps: int):
     c.model.unet.down_dims = (32, 64, 128)
     c.model.unet.step_embed_dim = 32
     c.diffusion.prediction_type = "sample"
+    c.data.action_frame = action_frame
     c.train.batch_size = 32
     c.train.steps = steps
     c.train.lr = 1e-3
@@ -111,10 +113,10 @@ def main(argv):
     from sage_jax.training.loop import train_and_evaluate
 
     work = Path(FLAGS.work)
-    data, run = work / "data", work / "run"
+    data, run = work / "data", work / f"run_{FLAGS.action_frame}_{FLAGS.steps}"
     t0 = time.time()
     collect_scene(data, FLAGS.episodes, FLAGS.scene_seed)
-    c = fixture_config(str(data), FLAGS.steps)
+    c = fixture_config(str(data), FLAGS.steps, FLAGS.action_frame)
     train_and_evaluate(c, str(run))
     minutes = (time.time() - t0) / 60
     trials = check(str(run), FLAGS.scene_seed, FLAGS.check_trials)

@@ -20,6 +20,9 @@ def default_config() -> ml_collections.ConfigDict:
     c.data = ml_collections.ConfigDict()
     c.data.window = 8  # L: frames per window of the scanned state recurrence
     c.data.rotation = "rot6d"  # 'rot6d' (network sees 6-D rotations) or 'none' (vectors used as stored)
+    # 'absolute' targets (Diffusion Policy) or 'relative' to the TCP pose observed with the chunk (UMI);
+    # sage_jax.data.action_frame. Evaluation and the robot always get absolute targets.
+    c.data.action_frame = "absolute"
     c.data.crop = 84  # square crop in pixels (random in training, centre at evaluation); 0 = no crop
     c.data.val_fraction = 0.1  # held-out episodes (deterministic split)
     c.data.soft_label_delta_s = 0.0  # soft-label half-width δ in seconds (0 = hard labels)

@@ -28,6 +28,7 @@ _INJECT = flags.DEFINE_string("inject_states", None,
                               'causality test: stage ids, one per segment/grasp, e.g. "0 0 1 1 0 1" (sort_blocks: 0 red, 1 blue)')
 _MAX_STEPS = flags.DEFINE_integer("max_steps", None, "step limit per trial (default: the task's)")
 _SEED = flags.DEFINE_integer("seed", 0, "base seed of the trial scenes")
+_STEP = flags.DEFINE_integer("step", None, "checkpoint step to evaluate (default: the latest)")
 
 
 def main(argv) -> None:
@@ -49,7 +50,7 @@ def main(argv) -> None:
     except ImportError as e:
         print(f"error: sage_jax.policy is not available ({e})", file=sys.stderr)
         sys.exit(2)
-    policy = Policy.load(_CHECKPOINT.value)
+    policy = Policy.load(_CHECKPOINT.value, step=_STEP.value)
     out = _OUT.value or str(Path(_CHECKPOINT.value) / "eval" / (_TASK.value.replace(":", "_")
                                                                + ("_endless" if _ENDLESS.value else "")
                                                                + ("_inject" if _INJECT.value else "")))

@@ -135,5 +135,7 @@ class Policy:
         self._carry, probs, chunk = self._policy_step(self.params, self._carry, obs, rng, override)
         s = self.spec
         start = s.n_obs_steps - 1
-        actions = self.transform.action_out(np.asarray(chunk[0, start:start + s.n_action_steps]))
+        # relative-frame chunks are in the frame of the TCP pose observed now (sage_jax.data.action_frame)
+        actions = self.transform.action_out(np.asarray(chunk[0, start:start + s.n_action_steps]),
+                                            np.asarray(observation["proprio"], np.float32))
         return PolicyOutput(np.asarray(probs[0]), actions)

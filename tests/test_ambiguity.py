@@ -45,7 +45,7 @@ def held_out_scores(workdir, dataset):
             others = [expert[k] for k, u in enumerate(ambiguous) if stages[u] != stages[t]]
             spreads.append(np.mean([np.abs(expert[n] - o)[..., :2].mean() for o in others]))
             errors.append(np.abs(sampled[n] - expert[n])[..., :2].mean())
-            raw = policy.transform.action_out(sampled[n])[:, :2]
+            raw = policy.transform.action_out(sampled[n], np.asarray(ep.proprio)[t])[:, :2]
             target = heading_target(raw, K)
             moving += target >= 0
             hits += target == stages[t]

@@ -116,3 +116,21 @@ def test_non_finite_action_ends_trial_as_failure():
     s = evaluate(NaNPolicy(env), "push_buttons", trials=1, env=env, log=lambda m: None)
     r = s["per_trial"][0]
     assert r["failed"] and "invalid action" in r["failure_reason"] and r["steps"] == 4
+
+
+def test_trial_trace_reports_where_the_policy_went():
+    """launch/trial_trace.py on the scripted expert: it reaches the first button and presses all three."""
+    import importlib.util
+    from pathlib import Path
+
+    spec = importlib.util.spec_from_file_location("trial_trace", Path(__file__).parent.parent / "launch" / "trial_trace.py")
+    trial_trace = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(trial_trace)
+    env = make_env("push_buttons", image_size=32)
+    try:
+        row = trial_trace.trace(env, ExpertPolicy(env), seed=2)
+    finally:
+        env.close()
+    assert row["stages_completed"] == 3
+    assert row["closest_to_first_button_mm"] < 10 and row["lowest_height_m"] < 0.037
+    assert sum(row["frames_per_predicted_stage"]) > 50 and min(row["frames_per_predicted_stage"]) > 0

@@ -66,7 +66,7 @@ def test_low_level_control_tracks_target_at_500hz(push_env):
 def _press(env, xy):
     from sage_jax.sim.tasks import push_buttons as pb
     res = None
-    for z, n in ((0.1, 25), (pb.CAP_TOP - pb.TRAVEL + 0.0015, 15), (0.1, 15)):
+    for z, n in ((0.1, 25), (pb.PRESS_TARGET, 15), (0.1, 15)):
         for _ in range(n):
             res = env.step(np.r_[xy, z, DOWN, CLOSED])
     return res
@@ -78,6 +78,26 @@ def test_push_buttons_order_and_wrong_order_failure(push_env):
     assert (res.stages_completed, res.stage, res.failed) == (1, 1, False)
     res = _press(push_env, push_env.task.positions["yellow"][:2])  # the same button again: wrong order
     assert res.failed and res.done and "yellow" in res.info["failure_reason"]
+
+
+def test_press_registers_at_press_depth_not_on_a_touch(push_env):
+    """The expert aims 2 mm past the cap's stop; a press 4 mm shallower still counts, a touch does not."""
+    from sage_jax.sim.tasks import push_buttons as pb
+    assert pb.CAP_TOP - pb.PRESS_TARGET > pb.PRESS_DEPTH + 0.004
+    xy = None
+
+    def hold(z, n=12):
+        res = None
+        for _ in range(n):
+            res = push_env.step(np.r_[xy, z, DOWN, CLOSED])
+        return res
+
+    push_env.reset(seed=4)
+    xy = push_env.task.positions["yellow"][:2]
+    hold(0.1, 25)
+    assert hold(pb.CAP_TOP - 0.001).stages_completed == 0  # resting the finger on the cap
+    hold(0.1)
+    assert hold(pb.PRESS_TARGET + 0.004).stages_completed == 1
 
 
 def test_sort_blocks_wrong_colour_grasp_fails():

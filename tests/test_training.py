@@ -120,3 +120,32 @@ def test_nan_guard_stops_and_keeps_last_good_checkpoint(tmp_path, synthetic_data
         loop.train_and_evaluate(config, tmp_path / "w")
     saved = sorted(int(p.name) for p in (tmp_path / "w" / "checkpoints").iterdir() if p.name.isdigit())
     assert saved == [2, 4]
+
+
+def test_relative_action_frame_trains_and_the_policy_returns_absolute_targets(tmp_path, synthetic_dataset):
+    """data.action_frame=relative: the checkpoint's transform is relative, and Policy turns each chunk back
+    into absolute targets with the TCP pose observed with it."""
+    import dataclasses
+
+    from sage_jax.data import action_frame
+    from sage_jax.policy import Policy
+    data = f"--config.dataset={synthetic_dataset.root}"
+    run(TRAIN + ["--workdir", str(tmp_path / "rel"), data, "--config.data.action_frame=relative"] + SMALL)
+    policy = Policy.load(tmp_path / "rel")
+    assert policy.transform.action_frame == "relative"
+    ep = synthetic_dataset.load_episode(0)
+    observation = {"rgb": {"camera0": np.asarray(ep.rgb["camera0"][3])}, "proprio": np.asarray(ep.proprio[3])}
+
+    def chunk():
+        policy.reset()
+        policy._calls = 0  # the same sampling noise each time
+        return policy.step(observation, sample_chunk=True).action_chunk
+
+    relative = chunk()
+    policy.transform = dataclasses.replace(policy.transform, action_frame="absolute")
+    as_stored = chunk()  # the same network output, not converted
+    np.testing.assert_allclose(relative, action_frame.to_absolute(as_stored, ep.proprio[3]), atol=1e-5)
+    assert np.abs(relative[:, :3] - as_stored[:, :3]).max() > 1e-3  # the conversion did something
+    out = run(TRAIN + ["--workdir", str(tmp_path / "bad"), data, "--config.data.action_frame=tool"] + SMALL,
+              check=False)
+    assert out.returncode != 0 and "data.action_frame='tool'" in out.stderr

@@ -21,6 +21,7 @@ from typing import Sequence
 
 import numpy as np
 
+from sage_jax.data.action_frame import chunk_frames
 from sage_jax.data.dataset import Dataset, DatasetError
 from sage_jax.data.transforms import DataTransform
 from sage_jax.labeling.soft_labels import soft_labels
@@ -51,12 +52,19 @@ class WindowSampler:
         self.num_stages = dataset.num_stages
         self.initial_stage = initial_stage
         self._episodes, self._proprio, self._action, self._q = [], [], [], []
+        # absolute frame: actions normalised once per episode; relative: per chunk (its reference pose differs)
+        self._per_chunk = transform.action_frame != "absolute"
+        self._raw = []
         index = []
         for j, i in enumerate(episode_indices):
             ep = dataset.load_episode(int(i))
             self._episodes.append(ep)
             self._proprio.append(transform.proprio_in(ep.proprio))
-            self._action.append(transform.action_in(ep.action))
+            if self._per_chunk:
+                self._raw.append((np.asarray(ep.action, np.float32), np.asarray(ep.proprio, np.float32)))
+                self._action.append(np.empty((0, len(transform.action.low)), np.float32))
+            else:
+                self._action.append(transform.action_in(ep.action))
             labels = dataset.read_labels(int(i))
             if labels is None or np.any(labels.stage < 0):
                 if require_labels:
@@ -101,8 +109,12 @@ class WindowSampler:
             else:
                 q_prev[b] = self._q[j][first]
             for k, frame in enumerate(win[-s.diffusion_frames:]):
-                chunk = np.clip(frame - s.n_obs_steps + 1 + np.arange(s.horizon), 0, T - 1)
-                action[b, k] = self._action[j][chunk]
+                chunk = chunk_frames(frame, s.n_obs_steps, s.horizon, T)
+                if self._per_chunk:  # the chunk's targets in the frame of the TCP pose observed at `frame`
+                    raw_action, raw_proprio = self._raw[j]
+                    action[b, k] = self.transform.action_in(raw_action[chunk], raw_proprio[max(frame, 0)])
+                else:
+                    action[b, k] = self._action[j][chunk]
         return {"images": images, "proprio": proprio, "action": action, "stage": q, "stage_prev": q_prev}
 
     def batch(self, seed: int, step: int, batch_size: int, shard: tuple[int, int] = (0, 1)) -> dict:

@@ -45,7 +45,7 @@ def button_views(seed: int = 0, image_size: int = 96) -> dict:
     hover = np.r_[p[:2], 0.10]
     before = _hold(env, hover, CLOSED, 30)
     stage_before = env.status()[0]
-    _hold(env, np.r_[p[:2], pb.CAP_TOP - pb.TRAVEL + 0.0015], CLOSED, 15)
+    _hold(env, np.r_[p[:2], pb.PRESS_TARGET], CLOSED, 15)
     after = _hold(env, hover, CLOSED, 30)
     stage_after = env.status()[0]
     q = env.task.positions["pink"]

@@ -34,6 +34,9 @@ RESUMABLE_CHANGES = ("train.steps", "train.log_every", "train.checkpoint_every",
                      "train.max_steps_this_run", "train.tensorboard", "train.prefetch", "train.eval_episodes",
                      "diffusion.inference_steps", "diffusion.guidance_scale", "diffusion.sampler")
 
+# Config keys added after runs were made, with the value those runs had (so they still resume).
+ADDED_KEYS = {"data.action_frame": "absolute"}
+
 
 class NonFiniteLossError(RuntimeError):
     pass
@@ -56,6 +59,7 @@ def _check_resumed_config(workdir: Path, config_json: dict) -> None:
         return
     old = _flatten(json.loads(path.read_text()))
     new = _flatten(config_json)
+    old = {**ADDED_KEYS, **old}  # a workdir written before a key existed ran with its default
     changed = sorted(k for k in set(old) | set(new) if old.get(k) != new.get(k) and k not in RESUMABLE_CHANGES)
     if changed:
         detail = "; ".join(f"{k}: {old.get(k)!r} -> {new.get(k)!r}" for k in changed[:8])
@@ -100,7 +104,8 @@ def train_and_evaluate(config, workdir) -> dict:
     if latest is not None:  # keep the normaliser of the run being resumed
         transform = DataTransform.from_json(ckpt.restore_assets(latest)["transform"])
     else:
-        transform = DataTransform.fit(dataset, train_eps, str(config.data.rotation))
+        transform = DataTransform.fit(dataset, train_eps, str(config.data.rotation), str(config.data.action_frame),
+                                      (int(config.model.n_obs_steps), int(config.model.horizon)))
     model_spec = builder.model_spec_from_config(config, dataset)
     model = SAGE(model_spec)
     schedule = diffusion.make_schedule(int(config.diffusion.train_timesteps), str(config.diffusion.beta_schedule))

@@ -7,6 +7,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from sage_jax.data.action_frame import chunk_frames
 from sage_jax.data.dataset import Dataset
 from sage_jax.data.transforms import DataTransform
 from sage_jax.inference import SamplingConfig, episode_recurrence
@@ -69,9 +70,8 @@ def episode_predictions(model, schedule, params, episode, transform: DataTransfo
     out = {"stage_probs": np.asarray(probs[0, :T])}
     if frames is not None and len(frames):
         frames = np.asarray(frames)
-        actions = transform.action_in(episode.action)
-        idx = np.clip(frames[:, None] - s.n_obs_steps + 1 + np.arange(s.horizon)[None], 0, T - 1)
-        out["expert_chunks"] = actions[idx]
+        idx = chunk_frames(frames, s.n_obs_steps, s.horizon, T)
+        out["expert_chunks"] = transform.action_in(np.asarray(episode.action)[idx], np.asarray(episode.proprio)[frames])
         agn = e[0, frames] if s.use_state else None
         rng = jax.random.PRNGKey(0) if rng is None else rng
         out["sampled_chunks"] = np.asarray(sample(params, m[0, frames], agn, rng))

@@ -28,7 +28,7 @@ class PushButtonsExpert(WaypointExpert):
         self.go(approach, CLOSED, 0.15, yaw=yaw, pause=self.maybe_pause())
         self.go(np.r_[xy, hover], CLOSED, 0.1)
         self.go(np.r_[xy, pb.CAP_TOP + 0.02], CLOSED, 0.09)
-        self.go(np.r_[xy, pb.CAP_TOP - pb.TRAVEL + 0.0015], CLOSED, 0.05, pause=int(self.rng.integers(0, 3)),
+        self.go(np.r_[xy, pb.PRESS_TARGET], CLOSED, 0.05, pause=int(self.rng.integers(0, 3)),
                 tag="press")
         self.go(np.r_[xy, hover + float(self.rng.uniform(-0.005, 0.005))], CLOSED, 0.09,
                 pause=self.maybe_pause(0.5, 3))

@@ -26,6 +26,11 @@ TRAVEL = 0.012
 PRESS_DEPTH = 0.008  # depression that counts as a press
 REARM_DEPTH = 0.003
 SPRING_SPEED = 0.08  # m/s return speed
+# Where a press aims: 2 mm past the cap's stop at full travel, as a person presses a button firmly to the
+# bottom (the arm is kinematic, the cap stops at full travel). The press counts at PRESS_DEPTH, 6 mm above:
+# a learned policy's slightly shallow press still registers (with the target 1.5 mm above the stop, as
+# before, one CPU-trained policy hovered 7.5 mm from a button's centre and 1 mm too high to count).
+PRESS_TARGET = CAP_TOP - TRAVEL - 0.002
 # Where buttons go: the table area the wrist camera sees, with a 15 % border, from the home pose (TCP near
 # (-0.35, -0.10, 0.28)), where the expert returns between presses. A policy that sees only its last
 # n_obs_steps frames can find the next button only if it is in view (the expert reads positions from state).
