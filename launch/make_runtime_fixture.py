@@ -29,7 +29,7 @@ flags.DEFINE_string("out", "tests/fixtures/push_buttons_scene0", "Fixture direct
 flags.DEFINE_string("work", "/tmp/sage_jax_runtime_fixture", "Scratch directory (dataset, full workdir).")
 flags.DEFINE_integer("episodes", 12, "Expert demonstrations of the fixed scene.")
 flags.DEFINE_integer("scene_seed", 0, "The scene (button layout, lighting) every demonstration and test uses.")
-flags.DEFINE_integer("steps", 2000, "Training steps.")
+flags.DEFINE_integer("steps", 3000, "Training steps.")
 flags.DEFINE_integer("check_trials", 3, "Closed-loop trials on the scene before the fixture is written.")
 flags.DEFINE_enum("action_frame", "absolute", ["absolute", "relative"], "data.action_frame of the fixture policy.")
 
@@ -132,8 +132,11 @@ def main(argv):
     for name in ("config.json",):
         shutil.copy(run / name, out / name)
     shutil.copytree(run / "checkpoints", out / "checkpoints")
-    for step_dir in (out / "checkpoints").iterdir():  # keep only what inference loads
-        if (step_dir / "train_state").is_dir():
+    steps = sorted(int(d.name) for d in (out / "checkpoints").iterdir() if d.name.isdigit())
+    for step_dir in (out / "checkpoints").iterdir():  # keep only what inference loads, of the last step
+        if not step_dir.name.isdigit() or int(step_dir.name) != steps[-1]:
+            shutil.rmtree(step_dir) if step_dir.is_dir() else step_dir.unlink()
+        elif (step_dir / "train_state").is_dir():
             shutil.rmtree(step_dir / "train_state")
     (out / "fixture.json").write_text(json.dumps({
         "made_by": "python launch/make_runtime_fixture.py", "scene_seed": FLAGS.scene_seed,

@@ -28,8 +28,9 @@ class PushButtonsExpert(WaypointExpert):
         self.go(approach, CLOSED, 0.15, yaw=yaw, pause=self.maybe_pause())
         self.go(np.r_[xy, hover], CLOSED, 0.1)
         self.go(np.r_[xy, pb.CAP_TOP + 0.02], CLOSED, 0.09)
-        self.go(np.r_[xy, pb.PRESS_TARGET], CLOSED, 0.05, pause=int(self.rng.integers(0, 3)),
-                tag="press")
+        # hold the press 0.2-0.4 s at the bottom, as people do: a chunk averaged over the demonstrations'
+        # timing then still reaches the bottom (with 0-2 steps a policy's dip stopped 0.3 mm short)
+        self.go(np.r_[xy, pb.PRESS_TARGET], CLOSED, 0.05, pause=int(self.rng.integers(2, 5)), tag="press")
         self.go(np.r_[xy, hover + float(self.rng.uniform(-0.005, 0.005))], CLOSED, 0.09,
                 pause=self.maybe_pause(0.5, 3))
         if task.completed + 1 < task.num_stages:  # back to where the next button is in view
