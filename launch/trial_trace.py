@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import json
 
-import numpy as np
 from absl import app, flags
 
 FLAGS = flags.FLAGS
@@ -21,40 +20,11 @@ flags.DEFINE_string("seeds", "0:6", "Trial scene seeds, START:STOP.")
 flags.DEFINE_string("out", "trial_trace.json", "Output JSON.")
 
 
-def trace(env, policy, seed: int) -> dict:
-    from sage_jax.sim.evaluate_lib import run_trial
-    from sage_jax.sim.tasks import push_buttons as pb
-
-    tcps = []
-    step = env.step
-
-    def logged(action):
-        res = step(action)
-        tcps.append(env.tcp_pose()[:3].copy())
-        return res
-
-    env.step = logged
-    try:
-        r = run_trial(env, policy, seed, env.task.max_steps)
-    finally:
-        env.step = step
-    tcps = np.asarray(tcps).reshape(-1, 3)
-    first = env.task.positions[pb.ORDER[0]]
-    d = np.hypot(*(tcps[:, :2] - first[:2]).T) if len(tcps) else np.zeros(0)
-    i = int(np.argmin(d)) if len(d) else 0
-    return {"seed": seed, "stages_completed": r["stages_completed"], "failure_reason": r["failure_reason"],
-            "closest_to_first_button_mm": float(d[i] * 1000) if len(d) else None,
-            "height_there_m": float(tcps[i, 2]) if len(d) else None, "closest_at_step": i,
-            "lowest_height_m": float(tcps[:, 2].min()) if len(d) else None,
-            "final_tcp": tcps[-1].round(4).tolist() if len(d) else None,
-            "frames_per_predicted_stage": np.bincount(r["stage_probs"].argmax(-1),
-                                                      minlength=policy.spec.num_stages).tolist()}
-
-
 def main(argv):
     del argv
     from sage_jax.policy import Policy
     from sage_jax.sim import make_env
+    from sage_jax.sim.trial_trace import trace
 
     start, stop = (int(x) for x in FLAGS.seeds.split(":"))
     policy = Policy.load(FLAGS.checkpoint, step=FLAGS.step)

@@ -119,16 +119,12 @@ def test_non_finite_action_ends_trial_as_failure():
 
 
 def test_trial_trace_reports_where_the_policy_went():
-    """launch/trial_trace.py on the scripted expert: it reaches the first button and presses all three."""
-    import importlib.util
-    from pathlib import Path
+    """sage_jax.sim.trial_trace (launch/trial_trace.py) on the scripted expert: it reaches the first button."""
+    from sage_jax.sim.trial_trace import trace
 
-    spec = importlib.util.spec_from_file_location("trial_trace", Path(__file__).parent.parent / "launch" / "trial_trace.py")
-    trial_trace = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(trial_trace)
     env = make_env("push_buttons", image_size=32)
     try:
-        row = trial_trace.trace(env, ExpertPolicy(env), seed=2)
+        row = trace(env, ExpertPolicy(env), seed=2)
     finally:
         env.close()
     assert row["stages_completed"] == 3

@@ -1,0 +1,38 @@
+"""Where a push_buttons policy went in a closed-loop trial: the closest approach to the first button (in
+the table plane, with the TCP height there), the lowest TCP height, the final TCP position and the frames
+spent in each predicted stage (launch/trial_trace.py prints these per trial)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def trace(env, policy, seed: int) -> dict:
+    """One trial of ``policy`` on scene ``seed`` of a push_buttons ``env``, traced."""
+    from sage_jax.sim.evaluate_lib import run_trial
+    from sage_jax.sim.tasks import push_buttons as pb
+
+    tcps = []
+    step = env.step
+
+    def logged(action):
+        res = step(action)
+        tcps.append(env.tcp_pose()[:3].copy())
+        return res
+
+    env.step = logged
+    try:
+        r = run_trial(env, policy, seed, env.task.max_steps)
+    finally:
+        env.step = step
+    tcps = np.asarray(tcps).reshape(-1, 3)
+    first = env.task.positions[pb.ORDER[0]]
+    d = np.hypot(*(tcps[:, :2] - first[:2]).T) if len(tcps) else np.zeros(0)
+    i = int(np.argmin(d)) if len(d) else 0
+    return {"seed": seed, "stages_completed": r["stages_completed"], "failure_reason": r["failure_reason"],
+            "closest_to_first_button_mm": float(d[i] * 1000) if len(d) else None,
+            "height_there_m": float(tcps[i, 2]) if len(d) else None, "closest_at_step": i,
+            "lowest_height_m": float(tcps[:, 2].min()) if len(d) else None,
+            "final_tcp": tcps[-1].round(4).tolist() if len(d) else None,
+            "frames_per_predicted_stage": np.bincount(r["stage_probs"].argmax(-1),
+                                                      minlength=policy.spec.num_stages).tolist()}
