@@ -131,13 +131,10 @@ def main(argv):
     out.mkdir(parents=True)
     for name in ("config.json",):
         shutil.copy(run / name, out / name)
-    shutil.copytree(run / "checkpoints", out / "checkpoints")
-    steps = sorted(int(d.name) for d in (out / "checkpoints").iterdir() if d.name.isdigit())
-    for step_dir in (out / "checkpoints").iterdir():  # keep only what inference loads, of the last step
-        if not step_dir.name.isdigit() or int(step_dir.name) != steps[-1]:
-            shutil.rmtree(step_dir) if step_dir.is_dir() else step_dir.unlink()
-        elif (step_dir / "train_state").is_dir():
-            shutil.rmtree(step_dir / "train_state")
+    last = max(int(d.name) for d in (run / "checkpoints").iterdir() if d.name.isdigit())
+    # only what inference loads, of the last step: no train state, no earlier steps
+    shutil.copytree(run / "checkpoints" / str(last), out / "checkpoints" / str(last),
+                    ignore=shutil.ignore_patterns("train_state"))
     (out / "fixture.json").write_text(json.dumps({
         "made_by": "python launch/make_runtime_fixture.py", "scene_seed": FLAGS.scene_seed,
         "episodes": FLAGS.episodes, "steps": FLAGS.steps, "minutes": round(minutes, 1), "check_trials": trials,

@@ -52,19 +52,16 @@ class WindowSampler:
         self.num_stages = dataset.num_stages
         self.initial_stage = initial_stage
         self._episodes, self._proprio, self._action, self._q = [], [], [], []
-        # absolute frame: actions normalised once per episode; relative: per chunk (its reference pose differs)
+        # absolute frame: actions normalised once per episode; relative: kept as stored and converted per
+        # chunk in get() (each chunk has its own reference pose)
         self._per_chunk = transform.action_frame != "absolute"
-        self._raw = []
+        self._action_dim = len(transform.action.low)
         index = []
         for j, i in enumerate(episode_indices):
             ep = dataset.load_episode(int(i))
             self._episodes.append(ep)
             self._proprio.append(transform.proprio_in(ep.proprio))
-            if self._per_chunk:
-                self._raw.append((np.asarray(ep.action, np.float32), np.asarray(ep.proprio, np.float32)))
-                self._action.append(np.empty((0, len(transform.action.low)), np.float32))
-            else:
-                self._action.append(transform.action_in(ep.action))
+            self._action.append(np.asarray(ep.action, np.float32) if self._per_chunk else transform.action_in(ep.action))
             labels = dataset.read_labels(int(i))
             if labels is None or np.any(labels.stage < 0):
                 if require_labels:
@@ -91,7 +88,7 @@ class WindowSampler:
         n = len(rows)
         images = {c: np.empty((n, s.frames) + tuple(self.dataset.cameras[c]), np.uint8) for c in self.cameras}
         proprio = np.empty((n, s.frames, self._proprio[0].shape[-1]), np.float32)
-        action = np.empty((n, s.diffusion_frames, s.horizon, self._action[0].shape[-1]), np.float32)
+        action = np.empty((n, s.diffusion_frames, s.horizon, self._action_dim), np.float32)
         q = np.empty((n, s.window, self.num_stages), np.float32)
         q_prev = np.empty((n, self.num_stages), np.float32)
         for b, r in enumerate(rows):
@@ -109,12 +106,10 @@ class WindowSampler:
             else:
                 q_prev[b] = self._q[j][first]
             for k, frame in enumerate(win[-s.diffusion_frames:]):
-                chunk = chunk_frames(frame, s.n_obs_steps, s.horizon, T)
+                chunk = self._action[j][chunk_frames(frame, s.n_obs_steps, s.horizon, T)]
                 if self._per_chunk:  # the chunk's targets in the frame of the TCP pose observed at `frame`
-                    raw_action, raw_proprio = self._raw[j]
-                    action[b, k] = self.transform.action_in(raw_action[chunk], raw_proprio[max(frame, 0)])
-                else:
-                    action[b, k] = self._action[j][chunk]
+                    chunk = self.transform.action_in(chunk, ep.proprio[max(frame, 0)])
+                action[b, k] = chunk
         return {"images": images, "proprio": proprio, "action": action, "stage": q, "stage_prev": q_prev}
 
     def batch(self, seed: int, step: int, batch_size: int, shard: tuple[int, int] = (0, 1)) -> dict:

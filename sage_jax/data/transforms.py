@@ -94,12 +94,14 @@ class DataTransform:
 
     @staticmethod
     def fit(dataset, episode_indices, rotation: str, action_frame: str = "absolute",
-            chunk: tuple[int, int] = (2, 16)) -> "DataTransform":
+            chunk: tuple[int, int] | None = None) -> "DataTransform":
         """Fit the normalisers on ``episode_indices``; in the relative frame on every chunk the sampler can
-        draw, ``chunk = (n_obs_steps, horizon)``."""
+        draw, ``chunk = (n_obs_steps, horizon)`` (required there)."""
         check_rotation(rotation, dataset.proprio_dim, "proprio")
         check_rotation(rotation, dataset.action_dim, "actions")
         frames.check_frame(action_frame, dataset.proprio_dim, dataset.action_dim)
+        if action_frame == "relative" and chunk is None:
+            raise ValueError("DataTransform.fit: the relative action frame needs chunk=(n_obs_steps, horizon)")
         props, acts = [], []
         for i in episode_indices:
             ep = dataset.load_episode(int(i))

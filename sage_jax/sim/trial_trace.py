@@ -25,14 +25,14 @@ def trace(env, policy, seed: int) -> dict:
         r = run_trial(env, policy, seed, env.task.max_steps)
     finally:
         env.step = step
-    tcps = np.asarray(tcps).reshape(-1, 3)
+    row = {"seed": seed, "stages_completed": r["stages_completed"], "failure_reason": r["failure_reason"],
+           "frames_per_predicted_stage": np.bincount(r["stage_probs"].argmax(-1),
+                                                     minlength=policy.spec.num_stages).tolist()}
+    if not tcps:  # the policy's first action was refused: the arm never moved
+        return row
+    tcps = np.asarray(tcps)
     first = env.task.positions[pb.ORDER[0]]
-    d = np.hypot(*(tcps[:, :2] - first[:2]).T) if len(tcps) else np.zeros(0)
-    i = int(np.argmin(d)) if len(d) else 0
-    return {"seed": seed, "stages_completed": r["stages_completed"], "failure_reason": r["failure_reason"],
-            "closest_to_first_button_mm": float(d[i] * 1000) if len(d) else None,
-            "height_there_m": float(tcps[i, 2]) if len(d) else None, "closest_at_step": i,
-            "lowest_height_m": float(tcps[:, 2].min()) if len(d) else None,
-            "final_tcp": tcps[-1].round(4).tolist() if len(d) else None,
-            "frames_per_predicted_stage": np.bincount(r["stage_probs"].argmax(-1),
-                                                      minlength=policy.spec.num_stages).tolist()}
+    d = np.hypot(*(tcps[:, :2] - first[:2]).T)
+    i = int(np.argmin(d))
+    return {**row, "closest_to_first_button_mm": float(d[i] * 1000), "height_there_m": float(tcps[i, 2]),
+            "closest_at_step": i, "lowest_height_m": float(tcps[:, 2].min()), "final_tcp": tcps[-1].round(4).tolist()}
