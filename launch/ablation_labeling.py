@@ -66,6 +66,24 @@ def cells(budgets, deltas, sweep_budget, soft_delta):
     return out
 
 
+def select_cells(grid_cells, only):
+    """The cells to run: all of the grid, or those named in ``only`` in the order given (so a long sweep
+    can run its most wanted cells first). A name outside the grid is an error that lists the grid."""
+    if not only:
+        return list(grid_cells)
+    by_name = {c[0]: c for c in grid_cells}
+    unknown = [n for n in only if n not in by_name]
+    if unknown:
+        raise app.UsageError(f"--only: unknown cells {unknown}; this grid has {sorted(by_name)}")
+    return [by_name[n] for n in only]
+
+
+def finished_results(out: Path, grid_cells) -> list:
+    """Every finished cell of the grid under ``out``, also those finished by earlier (--only) runs."""
+    paths = (out / "cells" / c[0] / "result.json" for c in grid_cells)
+    return [json.loads(p.read_text()) for p in paths if p.exists()]
+
+
 def encoder_coverage(dataset_path, out: Path, encoder_config, frame_stride: int):
     """Train (or reuse) the diffusion-only encoder once and cache Δ for every cell."""
     import numpy as np
@@ -228,17 +246,17 @@ def main(argv):
     too_big = [b for b in budgets + [_SWEEP_BUDGET.value] if not 1 <= b < len(ds)]
     if too_big:
         raise app.UsageError(f"budgets {too_big} do not fit {len(ds)} episodes (need 1 <= b < {len(ds)})")
-    todo = cells(budgets, deltas, _SWEEP_BUDGET.value, _SOFT_DELTA.value)
-    if _ONLY.value:
-        todo = [c for c in todo if c[0] in set(_ONLY.value)]
+    grid_cells = cells(budgets, deltas, _SWEEP_BUDGET.value, _SOFT_DELTA.value)
+    todo = select_cells(grid_cells, _ONLY.value)
     coverage = None
     if any(sel == "active" for _, sel, _, _ in todo):
         coverage = encoder_coverage(source, out, _ENCODER_CONFIG.value, _FRAME_STRIDE.value)
-    results = []
     for n, (name, sel, delta_s, budget) in enumerate(todo):
         logging.info("cell %d/%d: %s", n + 1, len(todo), name)
-        results.append(run_cell(name, sel, delta_s, budget, source=source, out=out, config=_CONFIG.value,
-                                coverage=coverage, seed=_SEED.value, switch_prob=_SWITCH.value))
+        run_cell(name, sel, delta_s, budget, source=source, out=out, config=_CONFIG.value,
+                 coverage=coverage, seed=_SEED.value, switch_prob=_SWITCH.value)
+    results = finished_results(out, grid_cells)
+    logging.info("%d of %d cells of the grid finished", len(results), len(grid_cells))
     tab = tables(results, budgets, deltas, _SWEEP_BUDGET.value, _SOFT_DELTA.value)
     _write_json(out / "results.json", {"dataset": str(source), "episodes": len(ds), "soft_delta_s":
                                        _SOFT_DELTA.value, "tables": tab, "cells": results})

@@ -37,6 +37,24 @@ def test_finished_cells_are_skipped(driver, tmp_path):
                            coverage=None, seed=0, switch_prob=0.05) == done
 
 
+def test_only_keeps_its_order_and_rejects_unknown_cells(driver):
+    grid = driver.cells([2, 20], [0, 0.3, 1], 20, 1.0)
+    assert [c[0] for c in driver.select_cells(grid, ["random_d0_b20", "active_d1_b2"])] == [
+        "random_d0_b20", "active_d1_b2"]
+    assert driver.select_cells(grid, []) == grid
+    with pytest.raises(driver.app.UsageError, match="active_d1_b7"):
+        driver.select_cells(grid, ["active_d1_b7"])
+
+
+def test_tables_gather_cells_finished_by_earlier_runs(driver, tmp_path):
+    grid = driver.cells([2, 20], [0, 1], 20, 1.0)
+    for name in ("active_d1_b2", "random_d0_b20"):
+        (tmp_path / "cells" / name).mkdir(parents=True)
+        (tmp_path / "cells" / name / "result.json").write_text(json.dumps({"cell": name}))
+    (tmp_path / "cells" / "active_d1_b20").mkdir(parents=True)  # begun, not finished
+    assert [r["cell"] for r in driver.finished_results(tmp_path, grid)] == ["active_d1_b2", "random_d0_b20"]
+
+
 def test_tables_markdown_and_figure(driver, tmp_path):
     results = [{"selection": s, "delta_s": d, "budget": b, "mislabeled_episodes": m, "mean_accuracy": 0.9 + 0.01 * m}
                for m, (s, d, b) in enumerate([("active", 1.0, 2), ("active", 0.0, 2), ("random", 1.0, 2),
