@@ -18,6 +18,7 @@ flags.DEFINE_integer("step", None, "Checkpoint step (default: the latest).")
 flags.DEFINE_string("task", "push_buttons", "push_buttons or push_buttons:distracting.")
 flags.DEFINE_string("seeds", "0:6", "Trial scene seeds, START:STOP.")
 flags.DEFINE_string("out", "trial_trace.json", "Output JSON.")
+flags.DEFINE_float("guidance_scale", None, "Classifier-free guidance w (default: the checkpoint's).")
 
 
 def main(argv):
@@ -27,7 +28,7 @@ def main(argv):
     from sage_jax.sim.trial_trace import trace
 
     start, stop = (int(x) for x in FLAGS.seeds.split(":"))
-    policy = Policy.load(FLAGS.checkpoint, step=FLAGS.step)
+    policy = Policy.load(FLAGS.checkpoint, step=FLAGS.step, guidance_scale=FLAGS.guidance_scale)
     env = make_env(FLAGS.task, image_size=int(next(iter(policy.spec.cameras.values()))[0]))
     rows = []
     try:
@@ -38,6 +39,7 @@ def main(argv):
         env.close()
     with open(FLAGS.out, "w") as f:
         json.dump({"checkpoint": FLAGS.checkpoint, "step": policy.checkpoint_step, "task": FLAGS.task,
+                   "guidance_scale": policy.sampling.guidance_scale,
                    "trials": rows}, f, indent=1)
     print(f"wrote {FLAGS.out}")
 

@@ -29,6 +29,9 @@ _INJECT = flags.DEFINE_string("inject_states", None,
 _MAX_STEPS = flags.DEFINE_integer("max_steps", None, "step limit per trial (default: the task's)")
 _SEED = flags.DEFINE_integer("seed", 0, "base seed of the trial scenes")
 _STEP = flags.DEFINE_integer("step", None, "checkpoint step to evaluate (default: the latest)")
+_GUIDANCE = flags.DEFINE_float("guidance_scale", None, "classifier-free guidance w (default: the checkpoint's; "
+                               "0 = the state-conditioned branch alone)")
+_INFER_STEPS = flags.DEFINE_integer("inference_steps", None, "denoising steps per chunk (default: the checkpoint's)")
 
 
 def main(argv) -> None:
@@ -50,7 +53,12 @@ def main(argv) -> None:
     except ImportError as e:
         print(f"error: sage_jax.policy is not available ({e})", file=sys.stderr)
         sys.exit(2)
-    policy = Policy.load(_CHECKPOINT.value, step=_STEP.value)
+    if _GUIDANCE.value is not None and _GUIDANCE.value < 0:
+        raise app.UsageError(f"flag --guidance_scale: {_GUIDANCE.value}, expected >= 0")
+    if _INFER_STEPS.value is not None and _INFER_STEPS.value < 1:
+        raise app.UsageError(f"flag --inference_steps: {_INFER_STEPS.value}, expected >= 1")
+    policy = Policy.load(_CHECKPOINT.value, step=_STEP.value, guidance_scale=_GUIDANCE.value,
+                         inference_steps=_INFER_STEPS.value)
     out = _OUT.value or str(Path(_CHECKPOINT.value) / "eval" / (_TASK.value.replace(":", "_")
                                                                + ("_endless" if _ENDLESS.value else "")
                                                                + ("_inject" if _INJECT.value else "")))

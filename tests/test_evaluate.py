@@ -130,3 +130,20 @@ def test_trial_trace_reports_where_the_policy_went():
     assert row["stages_completed"] == 3
     assert row["closest_to_first_button_mm"] < 10 and row["lowest_height_m"] < 0.037
     assert sum(row["frames_per_predicted_stage"]) > 50 and min(row["frames_per_predicted_stage"]) > 0
+
+
+def test_evaluate_overrides_guidance_and_denoising_steps(tmp_path):
+    """--guidance_scale / --inference_steps replace the checkpoint's sampling settings, and the results say so."""
+    from pathlib import Path
+
+    fixture = Path(__file__).resolve().parents[1] / "tests" / "fixtures" / "push_buttons_scene0"
+    r = subprocess.run([sys.executable, "-m", "sage_jax.evaluate", "--checkpoint", str(fixture), "--task",
+                        "push_buttons", "--trials", "1", "--max_steps", "8", "--guidance_scale", "0.5",
+                        "--inference_steps", "3", "--out", str(tmp_path / "eval")], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr[-2000:]
+    summary = json.loads((tmp_path / "eval" / "results.json").read_text())
+    assert summary["sampling"]["guidance_scale"] == 0.5 and summary["sampling"]["inference_steps"] == 3
+    assert "guidance w: 0.5, denoising steps: 3" in (tmp_path / "eval" / "results.md").read_text()
+    r = subprocess.run([sys.executable, "-m", "sage_jax.evaluate", "--checkpoint", str(fixture), "--task",
+                        "push_buttons", "--guidance_scale=-1"], capture_output=True, text=True)
+    assert r.returncode != 0 and "--guidance_scale" in r.stderr

@@ -66,6 +66,8 @@ class RunConfig:
     rt_priority: int = 0  # SCHED_FIFO priority of the servo thread (0 = normal scheduling)
     servo_process: bool = True  # ur5: run the servo loop in its own process (False: a thread of this one)
     switch_interval: float = 0.0005  # sys.setswitchinterval while running (GIL hand-over latency)
+    guidance_scale: Optional[float] = None  # CFG w; None = the checkpoint's
+    inference_steps: Optional[int] = None  # denoising steps per chunk; None = the checkpoint's
 
 
 @dataclasses.dataclass
@@ -139,6 +141,10 @@ def _validate(cfg: RunConfig, injected_scene: bool = False) -> None:
         raise ValueError(f"--rt_priority: {cfg.rt_priority}, expected 0 (off) to 99")
     if cfg.temporal_ensemble < 0:
         raise ValueError(f"--temporal_ensemble: {cfg.temporal_ensemble}, expected >= 0 (0 = off)")
+    if cfg.guidance_scale is not None and not (np.isfinite(cfg.guidance_scale) and cfg.guidance_scale >= 0):
+        raise ValueError(f"--guidance_scale: {cfg.guidance_scale}, expected a finite value >= 0")
+    if cfg.inference_steps is not None and cfg.inference_steps < 1:
+        raise ValueError(f"--inference_steps: {cfg.inference_steps}, expected >= 1")
 
 
 def _load_policy(cfg: RunConfig):
@@ -149,7 +155,7 @@ def _load_policy(cfg: RunConfig):
     except ImportError as e:
         raise ValueError(f"--checkpoint: cannot load policies, sage_jax.policy is missing ({e})") from e
     try:
-        return Policy.load(cfg.checkpoint)
+        return Policy.load(cfg.checkpoint, guidance_scale=cfg.guidance_scale, inference_steps=cfg.inference_steps)
     except Exception as e:  # noqa: BLE001 -- a bad checkpoint is a configuration error
         msg = str(e) if "--checkpoint" in str(e) else f"--checkpoint {cfg.checkpoint}: could not load the policy: {e}"
         raise ValueError(msg) from e

@@ -17,6 +17,7 @@ trial, and the report gives the share of grasps/presses that follow the injected
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import sys
 import time
@@ -182,7 +183,9 @@ def _markdown(summary: dict) -> str:
     names = summary["stage_names"]
     lines = [f"# Evaluation: {summary['task_name']}", "",
              f"checkpoint: `{summary.get('checkpoint') or '-'}`, trials: {summary['trials']}, "
-             f"protocol: {summary['protocol']}, seconds per trial: {summary['seconds_per_trial']:.2f}", ""]
+             f"protocol: {summary['protocol']}, seconds per trial: {summary['seconds_per_trial']:.2f}"
+             + (f", guidance w: {summary['sampling']['guidance_scale']:g}, denoising steps: "
+                f"{summary['sampling']['inference_steps']}" if summary.get("sampling") else ""), ""]
     lines += ["| task | " + " | ".join(f"{i + 1}: {n}" for i, n in enumerate(names)) + " |",
               "|---|" + "---|" * len(names),
               f"| {summary['task_name']} | " + " | ".join(f"{s:.2f}" for s in summary["cumulative_success"]) + " |", ""]
@@ -257,6 +260,8 @@ def evaluate(policy, task: str, trials: int = 20, out=None, *, video: bool = Fal
         "seconds_per_trial": float(np.mean([r["seconds"] for r in per_trial])) if per_trial else 0.0,
         "seconds_total": time.time() - t_start,
         "policy_spec": policy.spec.to_json() if hasattr(policy.spec, "to_json") else None,
+        "sampling": dataclasses.asdict(policy.sampling) if dataclasses.is_dataclass(getattr(policy, "sampling", None))
+        else None,
         "per_trial": per_trial,
     }
     if endless:
