@@ -7,6 +7,9 @@ skipped on a rerun; unfinished training resumes from its checkpoint.
 
 A person labeling is played by an oracle: the selected episodes' ground-truth boundaries are
 written to a boundary file and imported with `label import`, exactly as a scripted user would.
+The oracle is exact by default; `--annotator_noise_s S` makes it misplace each boundary by a
+Gaussian S seconds, as a person does (soft labels exist for that imprecision: with exact marks
+and exact ground truth, hard labels have nothing to be soft about).
 Each cell works in its own workspace (`label fork`: frames shared by symlink, the source's
 labels kept aside as ground truth), so cells never see each other's labels.
 
@@ -38,6 +41,8 @@ _CONFIG = config_flags.DEFINE_config_file("config", "configs/autolabel.py", "aut
                                           lock_config=False)
 _ENCODER_CONFIG = config_flags.DEFINE_config_file("encoder_config", "configs/autolabel.py:encoder",
                                                   "core-set encoder config", lock_config=False)
+_NOISE = flags.DEFINE_float("annotator_noise_s", 0.0, "std (seconds) of the oracle annotator's boundary "
+                            "placement; 0 = exact ground-truth boundaries. A different value needs its own --out")
 _ONLY = flags.DEFINE_list("only", [], "run only these cell names (default: all)")
 
 
@@ -108,7 +113,8 @@ def encoder_coverage(dataset_path, out: Path, encoder_config, frame_stride: int)
     return delta
 
 
-def run_cell(name, sel, delta_s, budget, *, source, out: Path, config, coverage, seed, switch_prob) -> dict:
+def run_cell(name, sel, delta_s, budget, *, source, out: Path, config, coverage, seed, switch_prob,
+             annotator_noise_s: float = 0.0) -> dict:
     from sage_jax.data.dataset import Dataset
     from sage_jax.labeling import autolabel, coreset
     from sage_jax.labeling.apply import apply_labels
@@ -119,8 +125,13 @@ def run_cell(name, sel, delta_s, budget, *, source, out: Path, config, coverage,
     cell = out / "cells" / name
     result_path = cell / "result.json"
     if result_path.exists():
+        done = json.loads(result_path.read_text())
+        if float(done.get("annotator_noise_s", 0.0)) != float(annotator_noise_s):
+            raise app.UsageError(f"{result_path}: this cell was labeled with annotator noise "
+                                 f"{done.get('annotator_noise_s', 0.0)} s, not --annotator_noise_s="
+                                 f"{annotator_noise_s}; give the new value its own --out")
         logging.info("cell %s: done, skipped", name)
-        return json.loads(result_path.read_text())
+        return done
     t0 = time.time()
     n_episodes = len(Dataset.open(source))
     if sel == "active":
@@ -141,7 +152,8 @@ def run_cell(name, sel, delta_s, budget, *, source, out: Path, config, coverage,
     ws = fork(source, cell / "workspace", exist_ok=True)
     write_selection(ws, chosen, {"method": sel, "budget": budget, "seed": seed})
     boundary_file = cell / "boundaries.json"
-    _write_json(boundary_file, ground_truth_boundaries(ws, chosen))  # the oracle annotator
+    noise_frames = annotator_noise_s * float(Dataset.open(source).fps)
+    _write_json(boundary_file, ground_truth_boundaries(ws, chosen, noise_frames=noise_frames, seed=seed))  # the oracle
     import_boundaries(ws, boundary_file)
     c = config.copy_and_resolve_references()
     c.data.soft_label_delta_s = float(delta_s)
@@ -152,6 +164,7 @@ def run_cell(name, sel, delta_s, budget, *, source, out: Path, config, coverage,
     smooth = smoothing_comparison(ws, applied.written, switch_prob=switch_prob,
                                   initial_stage=loaded.sampling.initial_stage)
     result = {"cell": name, "selection": sel, "delta_s": delta_s, "budget": budget, "selected": chosen,
+              "annotator_noise_s": float(annotator_noise_s),
               "mislabeled_episodes": rep["mislabeled_episodes"], "mean_accuracy": rep["mean_accuracy"],
               "auto_mean_accuracy": rep["auto_mean_accuracy"], "episodes": rep["episodes_with_ground_truth"],
               "apply": applied.to_json(), "smoothing": smooth, "seconds": time.time() - t0}
@@ -254,12 +267,13 @@ def main(argv):
     for n, (name, sel, delta_s, budget) in enumerate(todo):
         logging.info("cell %d/%d: %s", n + 1, len(todo), name)
         run_cell(name, sel, delta_s, budget, source=source, out=out, config=_CONFIG.value,
-                 coverage=coverage, seed=_SEED.value, switch_prob=_SWITCH.value)
+                 coverage=coverage, seed=_SEED.value, switch_prob=_SWITCH.value, annotator_noise_s=_NOISE.value)
     results = finished_results(out, grid_cells)
     logging.info("%d of %d cells of the grid finished", len(results), len(grid_cells))
     tab = tables(results, budgets, deltas, _SWEEP_BUDGET.value, _SOFT_DELTA.value)
     _write_json(out / "results.json", {"dataset": str(source), "episodes": len(ds), "soft_delta_s":
-                                       _SOFT_DELTA.value, "tables": tab, "cells": results})
+                                       _SOFT_DELTA.value, "annotator_noise_s": _NOISE.value, "tables": tab,
+                                       "cells": results})
     figure(tab, out / "ablation.png")
     table = markdown(tab)
     (out / "results.md").write_text(table + "\n")

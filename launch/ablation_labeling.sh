@@ -9,6 +9,8 @@
 #   IMAGE_SIZE=64 CONFIG=configs/autolabel.py:small,crop=56 \
 #     ENCODER_CONFIG=configs/autolabel.py:encoder,small,crop=56,steps=800 BUDGETS=20 DELTAS=1 \
 #     launch/ablation_labeling.sh runs/ablation_labeling --only active_d1_b20
+#   # a person-like annotator who misplaces each boundary by ~0.5 s (its own OUT)
+#   launch/ablation_labeling.sh runs/ablation_labeling_noisy --annotator_noise_s 0.5
 #
 # Outputs: OUT/results.json, OUT/results.md (the table), OUT/ablation.png, OUT/cells/*/report/timelines/*.png
 set -euo pipefail

@@ -66,3 +66,42 @@ def test_tables_markdown_and_figure(driver, tmp_path):
     assert "| active+soft | 0 / 90.00% | 4 / 94.00% |" in driver.markdown(tab)
     driver.figure(tab, tmp_path / "fig.png")
     assert (tmp_path / "fig.png").stat().st_size > 1000
+
+
+def test_annotator_noise_moves_boundaries_but_keeps_their_order():
+    import numpy as np
+
+    from sage_jax.labeling.boundaries import jitter_boundaries
+    b = [(0, 0), (40, 1), (42, 2), (90, 3)]
+    moved = [jitter_boundaries(b, 100, 5.0, np.random.default_rng(s)) for s in range(200)]
+    for m in moved:
+        frames = [f for f, _ in m]
+        assert frames[0] == 0 and all(a < c for a, c in zip(frames, frames[1:])) and frames[-1] <= 99
+        assert [s for _, s in m] == [0, 1, 2, 3]
+    shifts = np.array([[f - f0 for (f, _), (f0, _) in zip(m, b)] for m in moved])
+    assert shifts[:, 3].std() == pytest.approx(5.0, rel=0.25)  # unclipped boundary: the asked-for spread
+    assert np.any(shifts[:, 1] != 0)
+    assert jitter_boundaries(b, 100, 0.0, np.random.default_rng(0)) == b
+
+
+def test_noisy_oracle_is_per_episode_and_cells_refuse_another_noise(driver, tmp_path):
+    import numpy as np
+
+    from sage_jax.data.synthetic import make_synthetic_dataset
+    from sage_jax.data.dataset import Dataset
+    from sage_jax.labeling.workspace import ground_truth_boundaries
+    ds = make_synthetic_dataset(tmp_path / "syn", episodes=4, image_size=16)
+    exact = ground_truth_boundaries(ds, [0, 1, 2], ds.root)
+    noisy = ground_truth_boundaries(ds, [0, 1, 2], ds.root, noise_frames=3.0, seed=1)
+    assert noisy != exact and noisy == ground_truth_boundaries(ds, [0, 1, 2], ds.root, noise_frames=3.0, seed=1)
+    alone = ground_truth_boundaries(ds, [2], ds.root, noise_frames=3.0, seed=1)
+    assert alone[ds.episode_ids[2]] == noisy[ds.episode_ids[2]]
+    with pytest.raises(ValueError, match="annotator noise"):
+        ground_truth_boundaries(ds, [0], ds.root, noise_frames=-1.0)
+    cell = tmp_path / "out" / "cells" / "active_d1_b2"
+    cell.mkdir(parents=True)
+    (cell / "result.json").write_text(json.dumps({"cell": "active_d1_b2"}))  # written by an exact oracle
+    with pytest.raises(driver.app.UsageError, match="annotator noise"):
+        driver.run_cell("active_d1_b2", "active", 1.0, 2, source=None, out=tmp_path / "out", config=None,
+                        coverage=None, seed=0, switch_prob=0.05, annotator_noise_s=0.5)
+    assert np.isfinite(ds.fps)

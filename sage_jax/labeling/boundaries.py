@@ -36,6 +36,20 @@ def boundaries_from_stages(stage) -> list[tuple[int, int]]:
     return [(int(t), int(stage[t])) for t in starts]
 
 
+def jitter_boundaries(boundaries: Sequence[tuple[int, int]], length: int, std_frames: float,
+                      rng: np.random.Generator) -> list[tuple[int, int]]:
+    """Each boundary but the first (frame 0) moved by round(N(0, std_frames)) frames, as a person
+    scrubbing frames would misplace it, then clipped so every segment keeps at least one frame
+    (the order of stages and the episode's length are unchanged)."""
+    frames = [int(f) for f, _ in boundaries]
+    out = list(frames)
+    for j in range(1, len(frames)):
+        lo = out[j - 1] + 1  # after the (already moved) previous boundary
+        hi = length - (len(frames) - j)  # room for the segments still to come
+        out[j] = int(np.clip(frames[j] + round(float(rng.normal(0.0, std_frames))), lo, hi))
+    return [(f, int(s)) for f, (_, s) in zip(out, boundaries)]
+
+
 def stages_from_boundaries(boundaries: Sequence[tuple[int, int]], length: int, num_stages: int,
                            where: str = "") -> np.ndarray:
     """Validate ``boundaries`` and expand them to stage ids int32 [length]."""

@@ -96,14 +96,23 @@ def manual_episodes(dataset: Dataset) -> list[int]:
     return out
 
 
-def ground_truth_boundaries(dataset: Dataset, indices: Sequence[int], ground_truth=None) -> dict:
+def ground_truth_boundaries(dataset: Dataset, indices: Sequence[int], ground_truth=None, *,
+                            noise_frames: float = 0.0, seed: int = 0) -> dict:
     """A boundary file's content {episode id: [[frame, stage], ...]} from ground truth: the 'oracle
-    annotator' of experiments (what a careful person would mark)."""
-    from sage_jax.labeling.boundaries import boundaries_from_stages
+    annotator' of experiments. With ``noise_frames`` = 0 it marks every boundary exactly; above 0 it
+    plays a person who marks each one off by a Gaussian number of frames (that standard deviation),
+    the boundaries kept in order (see `jitter_boundaries`). Deterministic for a seed, and per episode:
+    an episode gets the same marks whichever other episodes are selected with it."""
+    from sage_jax.labeling.boundaries import boundaries_from_stages, jitter_boundaries
+    if noise_frames < 0:
+        raise ValueError(f"annotator noise: {noise_frames} frames, expected >= 0")
     out = {}
     for i in indices:
         gt = read_ground_truth(dataset, int(i), ground_truth)
         if gt is None:
             raise DatasetError(f"{dataset.root}: episode {dataset.episode_ids[i]} has no ground truth")
-        out[dataset.episode_ids[i]] = [list(p) for p in boundaries_from_stages(gt.stage)]
+        b = boundaries_from_stages(gt.stage)
+        if noise_frames > 0:
+            b = jitter_boundaries(b, len(gt.stage), noise_frames, np.random.default_rng([seed, int(i)]))
+        out[dataset.episode_ids[i]] = [list(p) for p in b]
     return out
