@@ -130,6 +130,14 @@ def run_cell(name, sel, delta_s, budget, *, source, out: Path, config, coverage,
             raise app.UsageError(f"{result_path}: this cell was labeled with annotator noise "
                                  f"{done.get('annotator_noise_s', 0.0)} s, not --annotator_noise_s="
                                  f"{annotator_noise_s}; give the new value its own --out")
+        record = cell / "autolabel" / "labeled_episodes.json"
+        if "self_check" not in done and record.exists() and (cell / "workspace" / "manifest.json").exists():
+            # a cell finished before the self-check existed: run it once on its model and keep it
+            from sage_jax.labeling.self_check import check_and_record
+            sc = check_and_record(cell / "autolabel", cell / "workspace", json.loads(record.read_text()),
+                                  log=logging.warning)
+            done["self_check"] = {k: v for k, v in sc.items() if k != "per_episode"}
+            _write_json(result_path, done)
         logging.info("cell %s: done, skipped", name)
         return done
     t0 = time.time()
@@ -157,7 +165,7 @@ def run_cell(name, sel, delta_s, budget, *, source, out: Path, config, coverage,
     import_boundaries(ws, boundary_file)
     c = config.copy_and_resolve_references()
     c.data.soft_label_delta_s = float(delta_s)
-    autolabel.train_autolabel(ws.root, cell / "autolabel", c)
+    trained = autolabel.train_autolabel(ws.root, cell / "autolabel", c)
     loaded = load_model(cell / "autolabel")
     applied = apply_labels(loaded, ws)
     rep = report(ws, cell / "report", timelines=True)
@@ -167,7 +175,8 @@ def run_cell(name, sel, delta_s, budget, *, source, out: Path, config, coverage,
               "annotator_noise_s": float(annotator_noise_s),
               "mislabeled_episodes": rep["mislabeled_episodes"], "mean_accuracy": rep["mean_accuracy"],
               "auto_mean_accuracy": rep["auto_mean_accuracy"], "episodes": rep["episodes_with_ground_truth"],
-              "apply": applied.to_json(), "smoothing": smooth, "seconds": time.time() - t0}
+              "apply": applied.to_json(), "smoothing": smooth, "self_check": trained.get("self_check"),
+              "seconds": time.time() - t0}
     _write_json(result_path, result)
     logging.info("cell %s: %d mislabeled, mean accuracy %.4f", name, result["mislabeled_episodes"],
                  result["mean_accuracy"])
@@ -190,7 +199,11 @@ def tables(results, budgets, deltas, sweep_budget, soft_delta) -> dict:
     # offline smoothing vs the online recurrence, auto-labeled episodes only (see labeling/smoothing.py)
     smoothing = {r["cell"]: {k: v["mean_accuracy"] for k, v in r.get("smoothing", {}).items()}
                  for r in results if "cell" in r}
-    return {"budgets": list(budgets), "grid": grid, "delta_sweep": sweep, "smoothing_auto_accuracy": smoothing}
+    checks = {r["cell"]: {**r["self_check"], "mislabeled_episodes": r["mislabeled_episodes"],
+                          "outcome_accuracy": r["mean_accuracy"]}
+              for r in results if r.get("self_check") and "cell" in r}
+    return {"budgets": list(budgets), "grid": grid, "delta_sweep": sweep, "smoothing_auto_accuracy": smoothing,
+            "self_check": checks}
 
 
 def figure(tab, path: Path) -> None:
@@ -226,6 +239,15 @@ def markdown(tab) -> str:
               "| δ (s) | " + " | ".join(str(d) for d in sw["delta_s"]) + " |", "|---|" + "---|" * len(sw["delta_s"]),
               "| | " + " | ".join("-" if m is None else f"{m} / {100 * a:.2f}%"
                                   for m, a in zip(sw["mislabeled_episodes"], sw["mean_accuracy"])) + " |"]
+    checks = tab.get("self_check", {})
+    if checks:
+        lines += ["", "self-check (the model run free over its own labeled episodes, labeling/self_check.py) "
+                  "against the cell's outcome", "",
+                  "| cell | labeled episodes below 90% | their mean accuracy | mislabeled | mean accuracy |",
+                  "|---|---|---|---|---|"]
+        for cell, v in checks.items():
+            lines.append(f"| {cell} | {len(v['below_threshold'])} / {v['episodes']} | {100 * v['mean_accuracy']:.2f}% "
+                         f"| {v['mislabeled_episodes']} | {100 * v['outcome_accuracy']:.2f}% |")
     sm = tab.get("smoothing_auto_accuracy", {})
     methods = sorted({k for v in sm.values() for k in v}, key=lambda k: (k != "online", k))
     if methods:

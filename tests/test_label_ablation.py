@@ -59,7 +59,10 @@ def test_tables_markdown_and_figure(driver, tmp_path):
     results = [{"selection": s, "delta_s": d, "budget": b, "mislabeled_episodes": m, "mean_accuracy": 0.9 + 0.01 * m}
                for m, (s, d, b) in enumerate([("active", 1.0, 2), ("active", 0.0, 2), ("random", 1.0, 2),
                                                ("random", 0.0, 2), ("active", 1.0, 5), ("active", 0.3, 5)])]
+    results[0].update(cell="active_d1_b2", self_check={"episodes": 2, "below_threshold": ["episode_000001"],
+                                                       "mean_accuracy": 0.5})
     tab = driver.tables(results, [2, 5], [0.3, 1.0], 5, 1.0)
+    assert "| active_d1_b2 | 1 / 2 | 50.00% | 0 | 90.00% |" in driver.markdown(tab)
     assert tab["grid"]["active+soft"]["mislabeled_episodes"] == [0, 4]
     assert tab["grid"]["random+hard"]["mislabeled_episodes"] == [3, None]
     assert tab["delta_sweep"]["mean_accuracy"] == [pytest.approx(0.95), pytest.approx(0.94)]

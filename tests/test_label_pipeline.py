@@ -55,6 +55,10 @@ def test_select_import_train_apply_report(tmp_path):
 
     result = autolabel.train_autolabel(ws.root, tmp_path / "autolabel", _config())
     assert result["labeled_episodes"] == 2 and result["finished"]
+    # the self-check ran the free recurrence over the 2 labeled episodes and recorded it
+    sc = json.loads((tmp_path / "autolabel" / "self_check.json").read_text())
+    assert sc["episodes"] == 2 and set(sc["per_episode"]) == {ws.episode_ids[i] for i in chosen}
+    assert result["self_check"]["passed"] == (sc["min_accuracy"] >= 0.9) == (not sc["below_threshold"])
     assert autolabel.train_autolabel(ws.root, tmp_path / "autolabel", _config())["reused"]  # finished: reused
     loaded = load_model(tmp_path / "autolabel")
     assert loaded.spec.use_state and not loaded.spec.use_diffusion
@@ -101,3 +105,31 @@ def test_apply_refuses_a_crop_larger_than_the_frames(tmp_path):
     with pytest.raises(ValueError, match="crops 28 px"):
         apply_labels(loaded, ws)
     assert all(ws.read_labels(i) is None or ws.read_labels(i).source != "auto" for i in range(len(ws)))
+
+
+def test_self_check_flags_episodes_the_model_does_not_reproduce(tmp_path):
+    """The check compares the model's free-running estimate with the episodes' labels: labels the
+    estimate agrees with pass; the same episode relabeled against it fails, and a warning says what to do."""
+    from sage_jax.labeling.boundaries import write_manual
+    from sage_jax.labeling.self_check import check_and_record, self_check
+    ws = tiny_workspace(tmp_path, episodes=3, image_size=32)
+    loaded = init_from_config(_config(), ws)
+    from sage_jax.labeling.apply import online_probs
+    agree = {i: probs.argmax(-1).astype(np.int32) for i, probs, _ in online_probs(loaded, ws, [0, 1])}
+    write_manual(ws, agree)
+    ids = [ws.episode_ids[0], ws.episode_ids[1]]
+    good = self_check(loaded, ws, ids)
+    assert good["passed"] and good["min_accuracy"] == 1.0
+    write_manual(ws, {1: (agree[1] + 1) % 3})  # every frame now disagrees with the model
+    bad = self_check(loaded, ws, ids)
+    assert not bad["passed"] and bad["below_threshold"] == [ws.episode_ids[1]]
+    assert bad["per_episode"][ws.episode_ids[1]] == 0.0 and bad["per_episode"][ws.episode_ids[0]] == 1.0
+    workdir = tmp_path / "model"
+    workdir.mkdir()
+    warnings = []
+    from unittest import mock
+    with mock.patch("sage_jax.labeling.model_io.load_model", return_value=loaded):
+        rec = check_and_record(workdir, ws.root, ids, log=warnings.append)
+    assert not rec["passed"] and json.loads((workdir / "self_check.json").read_text())["below_threshold"] == [
+        ws.episode_ids[1]]
+    assert len(warnings) == 1 and "--config.seed" in warnings[0] and "1 of 2" in warnings[0]

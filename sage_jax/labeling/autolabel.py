@@ -92,8 +92,10 @@ def train_encoder(dataset_path, workdir, config) -> dict:
     return _train(c, workdir)
 
 
-def train_autolabel(dataset_path, workdir, config, label_sources: str = "manual") -> dict:
-    """Train (or resume) the auto-label model on the labeled subset."""
+def train_autolabel(dataset_path, workdir, config, label_sources: str = "manual", *, check: bool = True) -> dict:
+    """Train (or resume) the auto-label model on the labeled subset; then, with ``check``, run its
+    self-check over those episodes (`sage_jax.labeling.self_check`: WORKDIR/self_check.json, and a
+    warning when the model does not reproduce them)."""
     ds = Dataset.open(dataset_path)
     sources = {s.strip() for s in label_sources.split(",") if s.strip()}
     labeled = []
@@ -114,9 +116,15 @@ def train_autolabel(dataset_path, workdir, config, label_sources: str = "manual"
     record.write_text(json.dumps(labeled) + "\n")
     c = autolabel_config(config, dataset_path, label_sources)
     if finished(workdir, c):
-        return {"workdir": str(workdir), "finished": True, "reused": True, "labeled_episodes": n}
-    result = _train(c, workdir)
-    result["labeled_episodes"] = n
+        result = {"workdir": str(workdir), "finished": True, "reused": True, "labeled_episodes": n}
+    else:
+        result = _train(c, workdir)
+        result["labeled_episodes"] = n
+    if check and result.get("finished"):
+        from sage_jax.labeling.self_check import check_and_record
+        done = Path(workdir) / "self_check.json"
+        sc = json.loads(done.read_text()) if done.exists() else check_and_record(workdir, dataset_path, labeled)
+        result["self_check"] = {k: v for k, v in sc.items() if k != "per_episode"}
     return result
 
 
