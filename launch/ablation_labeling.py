@@ -133,15 +133,15 @@ def run_cell(name, sel, delta_s, budget, *, source, out: Path, config, coverage,
         record = cell / "autolabel" / "labeled_episodes.json"
         if "self_check" not in done and record.exists() and (cell / "workspace" / "manifest.json").exists():
             # a cell finished before the self-check existed: run it once on its model and keep it
-            from sage_jax.labeling.self_check import check_and_record
-            sc = check_and_record(cell / "autolabel", cell / "workspace", json.loads(record.read_text()),
-                                  log=logging.warning)
-            done["self_check"] = {k: v for k, v in sc.items() if k != "per_episode"}
+            from sage_jax.labeling.self_check import recorded_summary
+            done["self_check"] = recorded_summary(cell / "autolabel", cell / "workspace",
+                                                  json.loads(record.read_text()), log=logging.warning)
             _write_json(result_path, done)
         logging.info("cell %s: done, skipped", name)
         return done
     t0 = time.time()
-    n_episodes = len(Dataset.open(source))
+    source_ds = Dataset.open(source)
+    n_episodes = len(source_ds)
     if sel == "active":
         chosen = coreset.greedy_core_set(coverage, budget, seed=seed)
     else:
@@ -160,7 +160,7 @@ def run_cell(name, sel, delta_s, budget, *, source, out: Path, config, coverage,
     ws = fork(source, cell / "workspace", exist_ok=True)
     write_selection(ws, chosen, {"method": sel, "budget": budget, "seed": seed})
     boundary_file = cell / "boundaries.json"
-    noise_frames = annotator_noise_s * float(Dataset.open(source).fps)
+    noise_frames = annotator_noise_s * float(source_ds.fps)
     _write_json(boundary_file, ground_truth_boundaries(ws, chosen, noise_frames=noise_frames, seed=seed))  # the oracle
     import_boundaries(ws, boundary_file)
     c = config.copy_and_resolve_references()

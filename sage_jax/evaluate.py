@@ -53,10 +53,11 @@ def main(argv) -> None:
     except ImportError as e:
         print(f"error: sage_jax.policy is not available ({e})", file=sys.stderr)
         sys.exit(2)
-    if _GUIDANCE.value is not None and _GUIDANCE.value < 0:
-        raise app.UsageError(f"flag --guidance_scale: {_GUIDANCE.value}, expected >= 0")
-    if _INFER_STEPS.value is not None and _INFER_STEPS.value < 1:
-        raise app.UsageError(f"flag --inference_steps: {_INFER_STEPS.value}, expected >= 1")
+    from sage_jax.policy_api import check_sampling_overrides
+    try:
+        check_sampling_overrides(_GUIDANCE.value, _INFER_STEPS.value, prefix="--")
+    except ValueError as e:
+        raise app.UsageError(f"flag {e}") from e
     policy = Policy.load(_CHECKPOINT.value, step=_STEP.value, guidance_scale=_GUIDANCE.value,
                          inference_steps=_INFER_STEPS.value)
     out = _OUT.value or str(Path(_CHECKPOINT.value) / "eval" / (_TASK.value.replace(":", "_")

@@ -22,7 +22,7 @@ from sage_jax.data.transforms import DataTransform
 from sage_jax.inference import SamplingConfig, initial_carry, policy_step, stage_step
 from sage_jax.models import diffusion
 from sage_jax.models.sage import SAGE, init_params
-from sage_jax.policy_api import PolicyOutput, PolicySpec
+from sage_jax.policy_api import PolicyOutput, PolicySpec, check_sampling_overrides
 from sage_jax.training import builder
 from sage_jax.training.checkpoint import Checkpointer, abstract_like, find_checkpoint_dir
 
@@ -42,6 +42,7 @@ class Policy:
     @classmethod
     def load(cls, checkpoint, *, step: int | None = None, guidance_scale: float | None = None,
              inference_steps: int | None = None, seed: int = 0) -> "Policy":
+        check_sampling_overrides(guidance_scale, inference_steps)
         ckpt = Checkpointer(find_checkpoint_dir(checkpoint), read_only=True)
         step = ckpt.latest_step() if step is None else step
         assets = ckpt.restore_assets(step)

@@ -73,3 +73,12 @@ class PolicyLike(Protocol):
         ``inject_stage`` replaces the policy's stage input by a fixed stage id (the paper's
         causality test): the one-hot of that stage is used as the previous-stage estimate.
         """
+
+
+def check_sampling_overrides(guidance_scale=None, inference_steps=None, prefix: str = "") -> None:
+    """Validate overrides of a checkpoint's sampling settings (None = keep the checkpoint's); the
+    ValueError names the setting as ``prefix + name`` (callers with flags pass ``prefix="--"``)."""
+    if guidance_scale is not None and not (np.isfinite(guidance_scale) and guidance_scale >= 0):
+        raise ValueError(f"{prefix}guidance_scale: {guidance_scale}, expected a finite value >= 0")
+    if inference_steps is not None and inference_steps < 1:
+        raise ValueError(f"{prefix}inference_steps: {inference_steps}, expected >= 1")

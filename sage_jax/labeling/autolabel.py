@@ -121,10 +121,8 @@ def train_autolabel(dataset_path, workdir, config, label_sources: str = "manual"
         result = _train(c, workdir)
         result["labeled_episodes"] = n
     if check and result.get("finished"):
-        from sage_jax.labeling.self_check import check_and_record
-        done = Path(workdir) / "self_check.json"
-        sc = json.loads(done.read_text()) if done.exists() else check_and_record(workdir, dataset_path, labeled)
-        result["self_check"] = {k: v for k, v in sc.items() if k != "per_episode"}
+        from sage_jax.labeling.self_check import recorded_summary
+        result["self_check"] = recorded_summary(workdir, dataset_path, labeled)
     return result
 
 

@@ -50,3 +50,11 @@ def check_and_record(workdir, dataset_path, episodes, log=print) -> dict:
             f"Its labels would be as bad; retrain it in a new --workdir with another --config.seed "
             f"(see {path})")
     return result
+
+
+def recorded_summary(workdir, dataset_path, episodes, log=print) -> dict:
+    """The self-check of a trained workdir without its per-episode list: WORKDIR/self_check.json if it
+    was recorded, else `check_and_record` now."""
+    path = Path(workdir) / "self_check.json"
+    result = json.loads(path.read_text()) if path.exists() else check_and_record(workdir, dataset_path, episodes, log)
+    return {k: v for k, v in result.items() if k != "per_episode"}

@@ -141,10 +141,8 @@ def _validate(cfg: RunConfig, injected_scene: bool = False) -> None:
         raise ValueError(f"--rt_priority: {cfg.rt_priority}, expected 0 (off) to 99")
     if cfg.temporal_ensemble < 0:
         raise ValueError(f"--temporal_ensemble: {cfg.temporal_ensemble}, expected >= 0 (0 = off)")
-    if cfg.guidance_scale is not None and not (np.isfinite(cfg.guidance_scale) and cfg.guidance_scale >= 0):
-        raise ValueError(f"--guidance_scale: {cfg.guidance_scale}, expected a finite value >= 0")
-    if cfg.inference_steps is not None and cfg.inference_steps < 1:
-        raise ValueError(f"--inference_steps: {cfg.inference_steps}, expected >= 1")
+    from sage_jax.policy_api import check_sampling_overrides
+    check_sampling_overrides(cfg.guidance_scale, cfg.inference_steps, prefix="--")
 
 
 def _load_policy(cfg: RunConfig):
