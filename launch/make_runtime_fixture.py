@@ -5,9 +5,11 @@
 The runtime's must-show is that a *trained* checkpoint completes push_buttons through the unmodified
 ur_rtde client (emulated controller) and through the sim backend. Training one that generalises over
 random scenes takes ~45 minutes here (configs/sim_cpu.py), too long for a test set-up, so this script
-trains a small SAGE on demonstrations of one fixed scene (scene seed 0; the scripted expert's speed,
+trains a small SAGE on demonstrations of one fixed scene (--task's layout, scene seed 0; the scripted expert's speed,
 offsets, pauses and noise still vary per episode) and keeps it, with its training config and the
-closed-loop check below, in the fixture directory. The tests then run ``run_robot`` on scene 0.
+closed-loop check below, in the fixture directory (fixture.json names the task and scene). The tests then
+run ``run_robot`` on that scene. The committed fixture was made on ``push_buttons:scattered`` (the layout
+push_buttons had before the button panel became its default).
 Only the inference items are kept (EMA params and assets); the optimizer state is dropped.
 
 Steps: collect --episodes expert demonstrations of scene 0 (64 px) -> train -> evaluate --check_trials
@@ -28,6 +30,8 @@ FLAGS = flags.FLAGS
 flags.DEFINE_string("out", "tests/fixtures/push_buttons_scene0", "Fixture directory (a checkpoint workdir).")
 flags.DEFINE_string("work", "/tmp/sage_jax_runtime_fixture", "Scratch directory (dataset, full workdir).")
 flags.DEFINE_integer("episodes", 12, "Expert demonstrations of the fixed scene.")
+flags.DEFINE_string("task", "push_buttons:scattered",
+                    "push_buttons layout of the scene (the committed fixture: :scattered, the layout it was made on).")
 flags.DEFINE_integer("scene_seed", 0, "The scene (button layout, lighting) every demonstration and test uses.")
 flags.DEFINE_integer("steps", 3000, "Training steps.")
 flags.DEFINE_integer("check_trials", 3, "Closed-loop trials on the scene before the fixture is written.")
@@ -62,13 +66,13 @@ def fixture_config(dataset: str, steps: int, action_frame: str = "absolute"):
     return c
 
 
-def collect_scene(out: Path, episodes: int, scene_seed: int) -> None:
+def collect_scene(out: Path, task: str, episodes: int, scene_seed: int) -> None:
     from sage_jax.data.dataset import Dataset, Labels
     from sage_jax.sim import make_env, make_expert
     from sage_jax.sim.collect_lib import episode_seed
     from sage_jax.sim.rollout import expert_episode
 
-    env = make_env("push_buttons", image_size=64)
+    env = make_env(task, image_size=64)
     if (out / "manifest.json").exists():
         ds = Dataset.open(out)
     else:
@@ -76,7 +80,7 @@ def collect_scene(out: Path, episodes: int, scene_seed: int) -> None:
         ds = Dataset.create(out, task="push_buttons", fps=spec.fps, stage_names=spec.stage_names,
                             cameras={k: v[:2] for k, v in spec.cameras.items()}, proprio_dim=spec.proprio_dim,
                             action_dim=spec.action_dim, metadata={"source": "sim", "scene_seed": scene_seed,
-                                                                  "image_size": 64, "collector": __file__})
+                                                                  "sim_task": task, "image_size": 64, "collector": __file__})
     i, attempt = len(ds), 0
     while len(ds) < episodes:
         s = episode_seed(1000 + scene_seed, i, attempt)
@@ -91,13 +95,13 @@ def collect_scene(out: Path, episodes: int, scene_seed: int) -> None:
     env.close()
 
 
-def check(workdir: str, scene_seed: int, trials: int) -> list:
+def check(workdir: str, task: str, scene_seed: int, trials: int) -> list:
     from sage_jax.policy import Policy
     from sage_jax.sim import make_env
     from sage_jax.sim.evaluate_lib import run_trial
 
     policy = Policy.load(workdir)
-    env = make_env("push_buttons", image_size=64)
+    env = make_env(task, image_size=64)
     out = []
     for t in range(trials):
         r = run_trial(env, policy, scene_seed, env.task.max_steps)
@@ -113,13 +117,14 @@ def main(argv):
     from sage_jax.training.loop import train_and_evaluate
 
     work = Path(FLAGS.work)
-    data, run = work / "data", work / f"run_{FLAGS.action_frame}_{FLAGS.steps}"
+    layout = FLAGS.task.replace(":", "_")
+    data, run = work / f"data_{layout}", work / f"run_{layout}_{FLAGS.action_frame}_{FLAGS.steps}"
     t0 = time.time()
-    collect_scene(data, FLAGS.episodes, FLAGS.scene_seed)
+    collect_scene(data, FLAGS.task, FLAGS.episodes, FLAGS.scene_seed)
     c = fixture_config(str(data), FLAGS.steps, FLAGS.action_frame)
     train_and_evaluate(c, str(run))
     minutes = (time.time() - t0) / 60
-    trials = check(str(run), FLAGS.scene_seed, FLAGS.check_trials)
+    trials = check(str(run), FLAGS.task, FLAGS.scene_seed, FLAGS.check_trials)
     ok = sum(t["success"] for t in trials)
     if ok < FLAGS.check_trials:
         print(f"only {ok}/{FLAGS.check_trials} closed-loop trials succeeded; fixture NOT written (train longer: "
@@ -136,7 +141,7 @@ def main(argv):
     shutil.copytree(run / "checkpoints" / str(last), out / "checkpoints" / str(last),
                     ignore=shutil.ignore_patterns("train_state"))
     (out / "fixture.json").write_text(json.dumps({
-        "made_by": "python launch/make_runtime_fixture.py", "scene_seed": FLAGS.scene_seed,
+        "made_by": "python launch/make_runtime_fixture.py", "task": FLAGS.task, "scene_seed": FLAGS.scene_seed,
         "episodes": FLAGS.episodes, "steps": FLAGS.steps, "minutes": round(minutes, 1), "check_trials": trials,
         "date": time.strftime("%Y-%m-%d %H:%M:%S")}, indent=1) + "\n")
     print(f"wrote {out} ({ok}/{FLAGS.check_trials} closed-loop successes on scene {FLAGS.scene_seed})")

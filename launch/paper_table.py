@@ -1,6 +1,9 @@
 """Lay out the results of launch/paper_table.sh like the paper's tables (Markdown on stdout).
 
-    python launch/paper_table.py results/paper > RESULTS.md
+    python launch/paper_table.py results/paper [--keep_notes RESULTS.md] > RESULTS.md.new
+
+With --keep_notes, everything of that file from the NOTES_MARK line on (the readings written by hand) is
+appended after the tables, so regenerating the tables does not lose them.
 """
 
 import json
@@ -9,6 +12,7 @@ from pathlib import Path
 
 METHODS = (("sage", "SAGE"), ("dp", "Diffusion Policy"))
 PAPER_DP_LAST = {"sort_blocks": 0.25, "push_buttons": 0.40, "wipe_dish": 0.35}
+NOTES_MARK = "<!-- readings below: kept by launch/paper_table.py when the tables are regenerated -->"
 
 
 def load(path):
@@ -16,7 +20,16 @@ def load(path):
     return json.loads(p.read_text()) if p.exists() else None
 
 
-def main(out):
+def kept_notes(path) -> list[str]:
+    """The lines of ``path`` from NOTES_MARK on ([] if the file or the mark is missing)."""
+    p = Path(path)
+    if not p.exists():
+        return []
+    lines = p.read_text().splitlines()
+    return lines[lines.index(NOTES_MARK):] if NOTES_MARK in lines else []
+
+
+def main(out, keep_notes=None):
     out = Path(out)
     missing = []
     lines = ["# Simulation results (launch/paper_table.sh)", "",
@@ -64,8 +77,19 @@ def main(out):
     if missing:
         lines += ["", "Not run yet (rerun `bash launch/paper_table.sh`; it continues where it stopped): "
                   + ", ".join(missing) + "."]
+    notes = kept_notes(keep_notes) if keep_notes else []
+    if notes:
+        lines += [""] + notes
     print("\n".join(lines))
 
 
 if __name__ == "__main__":
-    main(sys.argv[1] if len(sys.argv) > 1 else "results/paper")
+    args = sys.argv[1:]
+    keep = None
+    if "--keep_notes" in args:
+        i = args.index("--keep_notes")
+        if i + 1 >= len(args):
+            sys.exit("--keep_notes needs a file (e.g. RESULTS.md)")
+        keep = args[i + 1]
+        del args[i:i + 2]
+    main(args[0] if args else "results/paper", keep)

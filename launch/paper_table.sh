@@ -5,6 +5,7 @@
 # write RESULTS.md. It takes hours on a CPU, so every step is skipped when its result exists: rerun the same
 # command to continue where it stopped. It prints where it stands before each step.
 #   bash launch/paper_table.sh [OUT]        (default results/paper; CONFIG=configs/sim_gpu.py on a GPU)
+# Collect into a new OUT after the tasks or experts change: a dataset directory is appended to, not replaced.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash launch/setup.sh
@@ -52,6 +53,8 @@ for task in $TASKS; do
     fi
   done
 done
-$PY launch/paper_table.py "$OUT" > RESULTS.md
+# the tables are regenerated; the readings below RESULTS.md's notes mark are kept
+$PY launch/paper_table.py "$OUT" --keep_notes RESULTS.md > RESULTS.md.new
+mv RESULTS.md.new RESULTS.md
 say "wrote RESULTS.md"
 cat RESULTS.md

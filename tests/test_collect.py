@@ -53,6 +53,14 @@ def test_collect_refuses_other_task_or_settings(tmp_path):
         collect("push_buttons", 2, out, workers=1, image_size=48, log=lambda m: None)
     with pytest.raises(ValueError, match="valid"):
         collect("push_buttons:endless", 2, tmp_path / "x", workers=1, log=lambda m: None)
+    # a dataset of an older version of the task (here: one that records no version) is not appended to
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["metadata"]["task_version"] == 2
+    del manifest["metadata"]["task_version"]
+    (out / "manifest.json").write_text(json.dumps(manifest))
+    with pytest.raises(ValueError, match="version 1 of task 'push_buttons'.*version 2"):
+        collect("push_buttons", 2, out, workers=1, image_size=32, log=lambda m: None)
+    assert len(Dataset.open(out)) == 1
 
 
 def test_collect_cli_sort_blocks_pre_grasp(tmp_path):

@@ -2,11 +2,12 @@
 the unmodified ur_rtde 1.6.5 client (``--robot ur5 --emulate``) and on the sim backend (``--robot sim``).
 
 The checkpoint is ``tests/fixtures/push_buttons_scene0``: a small SAGE trained by
-``python launch/make_runtime_fixture.py`` on expert demonstrations of one fixed scene (scene seed 0),
-which it solved in closed loop before it was written (its ``fixture.json`` says how). Training one
-that generalises over scenes takes ~45 min here, too long for a test set-up; set
-``SAGE_JAX_SOLVING_CHECKPOINT=DIR`` (and ``SAGE_JAX_SOLVING_SCENE=SEED``) to run these tests with any
-checkpoint that solves push_buttons, e.g. the one ``launch/paper_table.sh`` trains.
+``python launch/make_runtime_fixture.py`` on expert demonstrations of one fixed scene (its
+``fixture.json`` names it: ``push_buttons:scattered``, scene seed 0), which it solved in closed loop before
+it was written. Training one that generalises over scenes takes ~45 min here, too long for a test set-up;
+set ``SAGE_JAX_SOLVING_CHECKPOINT=DIR`` (and ``SAGE_JAX_SOLVING_TASK=NAME``, ``SAGE_JAX_SOLVING_SCENE=SEED``)
+to run these tests with any checkpoint that solves push_buttons, e.g. the one ``launch/paper_table.sh``
+trains.
 """
 
 from __future__ import annotations
@@ -30,11 +31,13 @@ FIXTURE = ROOT / "tests" / "fixtures" / "push_buttons_scene0"
 def solving_checkpoint():
     given = os.environ.get("SAGE_JAX_SOLVING_CHECKPOINT")
     if given:
-        return given, int(os.environ.get("SAGE_JAX_SOLVING_SCENE", "0"))
+        return (given, os.environ.get("SAGE_JAX_SOLVING_TASK", "push_buttons"),
+                int(os.environ.get("SAGE_JAX_SOLVING_SCENE", "0")))
     if not (FIXTURE / "checkpoints").is_dir():
         pytest.skip(f"no solving checkpoint: {FIXTURE} is missing (make it with `python launch/make_runtime_fixture.py`) "
                     f"and SAGE_JAX_SOLVING_CHECKPOINT is not set")
-    return str(FIXTURE), int(json.loads((FIXTURE / "fixture.json").read_text())["scene_seed"])
+    made = json.loads((FIXTURE / "fixture.json").read_text())
+    return str(FIXTURE), made["task"], int(made["scene_seed"])
 
 
 def _run_robot(*args, timeout=240):
@@ -45,9 +48,9 @@ def _run_robot(*args, timeout=240):
 
 @pytest.mark.parametrize("robot", ["ur5", "sim"])
 def test_trained_checkpoint_completes_push_buttons(solving_checkpoint, tmp_path, robot):
-    ckpt, scene = solving_checkpoint
+    ckpt, task, scene = solving_checkpoint
     rec, summary = tmp_path / "rec", tmp_path / "summary.json"
-    args = ["--checkpoint", ckpt, "--robot", robot, "--camera", "sim", "--sim_task", "push_buttons",
+    args = ["--checkpoint", ckpt, "--robot", robot, "--camera", "sim", "--sim_task", task,
             "--sim_seed", str(scene), "--max_duration", "40", "--record", str(rec), "--summary_json", str(summary),
             "--inference_budget", "0.5", "--max_frame_age", "1.0", "--watchdog_hz", "2"]
     if robot == "ur5":

@@ -124,14 +124,78 @@ def test_distracting_variants_add_unseen_colours():
 def test_every_button_is_in_the_wrist_view_at_the_home_pose():
     # A policy sees only its last frames, so it can find the next button only if it is in view from the
     # pose the expert returns to between presses (the home pose).
+    for name in ("push_buttons:distracting", "push_buttons:scattered"):
+        env = make_env(name, image_size=32)
+        try:
+            for seed in range(30):
+                env.reset(seed=seed)
+                for b, p in env.task.positions.items():
+                    uv = env.camera_uv(p + [0, 0, 0.04])
+                    assert np.all(np.abs(uv) < 0.9), (name, seed, b, uv)
+            env.reset(seed=0)
+            assert np.isnan(env.camera_uv(env.tcp_matrix()[:3, 3] + [0, 0, 0.5])).all()  # above the camera
+        finally:
+            env.close()
+
+
+def test_push_buttons_panel_layout():
+    # Default layout: yellow, pink, blue in a row on a panel whose pose and spacing vary per scene; the
+    # distracting grey button is elsewhere; :scattered keeps the free placement (seed 0 = the fixture's scene).
+    from sage_jax.sim.tasks import push_buttons as pb
     env = make_env("push_buttons:distracting", image_size=32)
+    centres, yaws = [], []
+    try:
+        for seed in range(40):
+            env.reset(seed=seed)
+            y, k, b, g = (env.task.positions[c][:2] for c in ("yellow", "pink", "blue", "grey"))
+            np.testing.assert_allclose(k, (y + b) / 2, atol=1e-9)  # pink in the middle of the row
+            spacing = np.linalg.norm(b - k)
+            assert pb.PANEL_SPACING[0] - 1e-9 <= spacing <= pb.PANEL_SPACING[1] + 1e-9
+            assert min(np.linalg.norm(g - q) for q in (y, k, b)) >= 0.11
+            d = (b - y) / np.linalg.norm(b - y)
+            yaws.append(np.arctan2(-d[0], d[1]))
+            centres.append(k)
+        centres, yaws = np.array(centres), np.array(yaws)
+        assert np.all(np.abs(centres - pb.PANEL_CENTRE) <= pb.PANEL_JITTER + 1e-9)
+        assert np.all(np.abs(yaws) <= pb.PANEL_YAW + 1e-9)
+        assert centres.std(0).min() > 0.01 and yaws.std() > 0.05  # the panel does move
+    finally:
+        env.close()
+    env = make_env("push_buttons:scattered", image_size=32)
+    try:
+        env.reset(seed=0)
+        y, k, b = (env.task.positions[c][:2] for c in pb.ORDER)
+        assert "grey" not in env.task.positions
+        assert np.linalg.norm(k - (y + b) / 2) > 0.02  # not a row
+    finally:
+        env.close()
+
+
+def test_wipe_dish_arrangement():
+    # Default layout: cloth, basin and dish in one arrangement that moves and turns per scene, all in view
+    # from the home pose and well apart; :scattered keeps the free placement.
+    from sage_jax.sim.tasks import wipe_dish as wd
+    env = make_env("wipe_dish:distracting", image_size=32)
+    basins = []
     try:
         for seed in range(30):
             env.reset(seed=seed)
-            for b, p in env.task.positions.items():
-                uv = env.camera_uv(p + [0, 0, 0.04])
-                assert np.all(np.abs(uv) < 0.9), (seed, b, uv)
-        env.reset(seed=0)
-        assert np.isnan(env.camera_uv(env.tcp_matrix()[:3, 3] + [0, 0, 0.5])).all()  # above the camera
+            xy = env.task.xy
+            ps = [xy[n] for n in ("cloth", "basin", "dish")]
+            assert min(np.linalg.norm(ps[i] - ps[j]) for i in range(3) for j in range(i + 1, 3)) >= 0.21
+            for n in ("cloth", "basin", "dish"):
+                assert np.linalg.norm(xy[n] - wd.ARRANGEMENT[n]) < 0.07, (seed, n, xy[n])
+                assert np.all(np.abs(env.camera_uv(np.r_[xy[n], 0.02])) < 0.9), (seed, n)
+            basins.append(xy["basin"])
+        assert np.std(basins, axis=0).min() > 0.01
+    finally:
+        env.close()
+    env = make_env("wipe_dish:scattered", image_size=32)
+    try:
+        far = 0
+        for seed in range(10):
+            env.reset(seed=seed)
+            far += any(np.linalg.norm(env.task.xy[n] - wd.ARRANGEMENT[n]) > 0.07 for n in ("cloth", "basin", "dish"))
+        assert far >= 8
     finally:
         env.close()

@@ -58,14 +58,21 @@ def _format_eta(seconds: float) -> str:
     return f"{seconds // 3600}h{seconds // 60 % 60:02d}m" if seconds >= 3600 else f"{seconds // 60}m{seconds % 60:02d}s"
 
 
-def _open_or_create(out: Path, task: str, variant, image_size: int, boundary: str, seed: int, env_spec) -> Dataset:
-    wanted = {"variant": variant, "boundary": boundary, "seed": int(seed), "image_size": int(image_size)}
+def _open_or_create(out: Path, task: str, variant, image_size: int, boundary: str, seed: int, env_spec,
+                    task_version: int = 1) -> Dataset:
+    wanted = {"variant": variant, "boundary": boundary, "seed": int(seed), "image_size": int(image_size),
+              "task_version": int(task_version)}
     if (out / "manifest.json").exists():
         ds = Dataset.open(out)
         if ds.task != task:
             raise ValueError(f"{out}: holds a dataset of task {ds.task!r}, not {task!r} (flag --task); "
                              f"choose another --out")
         meta = ds.manifest.get("metadata", {})
+        old_version = meta.get("task_version", 1)
+        if old_version != wanted["task_version"]:
+            raise ValueError(f"{out}: dataset was collected with version {old_version} of task {task!r}, and this "
+                             f"code makes version {wanted['task_version']} (its scene or expert changed); choose "
+                             f"another --out")
         for key, value in wanted.items():
             if meta.get(key, value) != value:
                 raise ValueError(f"{out}: dataset was collected with {key}={meta.get(key)!r}, not {value!r} "
@@ -93,7 +100,7 @@ def collect(task: str, episodes: int, out, workers: int = 2, image_size: int = 9
     out = Path(out)
     probe = make_env(name, variant, image_size=image_size)
     make_expert(probe, boundary=boundary)  # validates the boundary for this task before any work
-    ds = _open_or_create(out, name, variant, image_size, boundary, seed, probe.spec)
+    ds = _open_or_create(out, name, variant, image_size, boundary, seed, probe.spec, probe.task.version)
     probe.close()
     start = len(ds)
     todo = [(seed, i) for i in range(start, int(episodes))]

@@ -5,9 +5,9 @@ from __future__ import annotations
 from sage_jax.sim.tasks.base import Task
 
 VARIANTS = {
-    "push_buttons": (None, "distracting"),
+    "push_buttons": (None, "distracting", "scattered"),
     "sort_blocks": (None, "distracting", "endless"),
-    "wipe_dish": (None, "distracting"),
+    "wipe_dish": (None, "distracting", "scattered"),
 }
 
 

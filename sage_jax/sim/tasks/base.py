@@ -26,6 +26,9 @@ class Task:
     stage_names: Sequence[str] = ()
     variants: Sequence[str] = ("distracting",)
     max_steps: int = 400  # a generous evaluation horizon at 10 Hz
+    # Raised when the scene or the expert changes what a demonstration looks like, so that `collect` does not
+    # append new episodes to a dataset of the old kind (datasets that record none are version 1).
+    version: int = 1
 
     def __init__(self, variant: str | None):
         self.variant = variant

@@ -3,6 +3,16 @@
 Buttons spring back and look the same before and after a press, so the scene alone does
 not tell which stage the robot is in. Pressing any other button than the next one (a
 repeated press, a skipped colour, the grey distractor) is a wrong-order failure.
+
+Layouts:
+- default (and ``:distracting``): the three buttons are mounted in a row on a panel, yellow, pink, blue,
+  like a real button box; the panel's position (±4 cm), yaw (±11°) and button spacing (11–13 cm) vary per
+  scene. The distracting variant adds a grey button somewhere else in view.
+- ``:scattered``: each button anywhere in the view (the layout of the first landings, and of the runtime
+  test fixture). Learning it from 150 demonstrations takes far more training than a 2-core CPU gives in
+  45 minutes (best CPU run: 0.20 / 0.05 / 0.00, RESULTS.md); it stays for GPU-sized runs.
+Either way the ambiguity is the same: after each press the arm returns to the survey pose, whose view is
+the same before and after the press; only the stage says which button is next.
 """
 
 from __future__ import annotations
@@ -36,16 +46,38 @@ PRESS_TARGET = CAP_TOP - TRAVEL - 0.002
 # n_obs_steps frames can find the next button only if it is in view (the expert reads positions from state).
 X_RANGE = (-0.62, -0.38)
 Y_RANGE = (-0.28, 0.08)
+# The panel (default layout): its centre, jitter and yaw range; buttons on its local y axis.
+PANEL_CENTRE = (-0.50, -0.10)
+PANEL_JITTER = 0.04
+PANEL_YAW = 0.2
+PANEL_SPACING = (0.11, 0.13)
 
 
 class PushButtons(Task):
     name = "push_buttons"
     stage_names = ("press_yellow", "press_pink", "press_blue")
+    variants = ("distracting", "scattered")
+    version = 2  # 2: the button panel became the default layout
     max_steps = 400
 
     @property
     def buttons(self) -> tuple[str, ...]:
         return ORDER + (("grey",) if self.variant == "distracting" else ())
+
+    def layout(self, rng: np.random.Generator) -> dict[str, np.ndarray]:
+        """Button name -> xy (base frame) for a new scene."""
+        if self.variant == "scattered":
+            xy = sample_positions(rng, len(self.buttons), 0.13, x_range=X_RANGE, y_range=Y_RANGE)
+            return dict(zip(self.buttons, xy))
+        centre = np.asarray(PANEL_CENTRE) + rng.uniform(-PANEL_JITTER, PANEL_JITTER, 2)
+        yaw = rng.uniform(-PANEL_YAW, PANEL_YAW)
+        spacing = rng.uniform(*PANEL_SPACING)
+        axis = np.array([-np.sin(yaw), np.cos(yaw)])  # the panel's local y axis
+        out = {b: centre + (i - 1) * spacing * axis for i, b in enumerate(ORDER)}
+        if "grey" in self.buttons:  # anywhere in view, clear of the panel's buttons
+            avoid = [(p, 0.11) for p in out.values()]
+            out["grey"] = sample_positions(rng, 1, 0.0, x_range=X_RANGE, y_range=Y_RANGE, avoid=avoid)[0]
+        return out
 
     def objects_xml(self) -> str:
         out = []
@@ -60,8 +92,7 @@ class PushButtons(Task):
         return "\n".join(out)
 
     def reset(self, rng: np.random.Generator) -> None:
-        xy = sample_positions(rng, len(self.buttons), 0.13, x_range=X_RANGE, y_range=Y_RANGE)
-        self.positions = {b: np.array([p[0], p[1], 0.0]) for b, p in zip(self.buttons, xy)}
+        self.positions = {b: np.array([p[0], p[1], 0.0]) for b, p in self.layout(rng).items()}
         self.depression = {b: 0.0 for b in self.buttons}
         self.armed = {b: True for b in self.buttons}
         for b, p in self.positions.items():

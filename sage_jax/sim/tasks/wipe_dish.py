@@ -3,6 +3,14 @@
 A wet cloth looks exactly like a dry one (wetness is never rendered), so above the basin
 the views before and after dipping are the same. Touching the dish with a dry cloth is a
 wrong-order failure. The stain fades as it is wiped.
+
+Layouts:
+- default (and ``:distracting``): a fixed arrangement, as at a sink: the cloth to the right, the basin
+  behind, the dish to the left, all in the wrist view of the home pose. The arrangement as a whole moves
+  (±3 cm) and turns (±0.15 rad) per scene, and each object moves ±1 cm in it.
+- ``:scattered``: basin, dish and cloth anywhere, well apart (the layout of the first landings). From the
+  cloth's hover the basin is then often out of view, and learning it takes more than a CPU run (see
+  push_buttons' layouts); it stays for GPU-sized runs.
 """
 
 from __future__ import annotations
@@ -21,12 +29,19 @@ DISH_TOP = 0.012
 STAIN_RADIUS = 0.05
 WIPE_LENGTH = 0.3  # metres of cloth travel over the dish to clean it
 DISTRACTORS = {"yellow": "0.95 0.85 0.1 1", "green": "0.2 0.75 0.25 1"}
+# The default arrangement (base frame xy of each object at zero jitter) and its jitter.
+ARRANGEMENT = {"cloth": (-0.40, -0.24), "basin": (-0.58, -0.10), "dish": (-0.40, 0.04)}
+ARRANGEMENT_SHIFT = 0.03
+ARRANGEMENT_YAW = 0.15
+OBJECT_JITTER = 0.01
 
 
 class WipeDish(Task):
     name = "wipe_dish"
     stage_names = ("grab_cloth", "dip_cloth", "wipe_dish")
     max_steps = 450
+    variants = ("distracting", "scattered")
+    version = 2  # 2: the fixed arrangement became the default layout
     grip_widths = {"cloth": CLOTH_GRIP}
 
     def objects_xml(self) -> str:
@@ -59,7 +74,10 @@ class WipeDish(Task):
         # basin, dish and cloth in a random arrangement, well apart
         names = ["basin", "dish", "cloth"] + ([f"distractor_{c}" for c in DISTRACTORS]
                                               if self.variant == "distracting" else [])
-        xy = sample_positions(rng, 3, 0.21, x_range=(-0.62, -0.36), y_range=(-0.24, 0.24))
+        if self.variant == "scattered":
+            xy = sample_positions(rng, 3, 0.21, x_range=(-0.62, -0.36), y_range=(-0.24, 0.24))
+        else:
+            xy = self.arrangement(rng)
         extra = []
         if len(names) > 3:
             extra = list(sample_positions(rng, len(names) - 3, 0.06, x_range=(-0.64, -0.34), y_range=(-0.26, 0.26),
@@ -76,6 +94,16 @@ class WipeDish(Task):
         self.wiped = 0.0
         self._last_xy: np.ndarray | None = None
         self._set_stain()
+
+    @staticmethod
+    def arrangement(rng: np.random.Generator) -> np.ndarray:
+        """[3, 2] xy of basin, dish and cloth: the default arrangement moved, turned and jittered."""
+        base = np.array([ARRANGEMENT[n] for n in ("basin", "dish", "cloth")])
+        centre = base.mean(0)
+        a = rng.uniform(-ARRANGEMENT_YAW, ARRANGEMENT_YAW)
+        rot = np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
+        shift = rng.uniform(-ARRANGEMENT_SHIFT, ARRANGEMENT_SHIFT, 2)
+        return centre + shift + (base - centre) @ rot.T + rng.uniform(-OBJECT_JITTER, OBJECT_JITTER, (3, 2))
 
     def graspable(self) -> dict[str, float]:
         return {} if self.held else {"cloth": CLOTH_GRIP}

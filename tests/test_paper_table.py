@@ -1,0 +1,38 @@
+"""launch/paper_table.py: the paper's tables from evaluation results, keeping the hand-written readings."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT / "launch"))
+
+import paper_table  # noqa: E402
+
+
+def _result(path: Path, success):
+    path.mkdir(parents=True)
+    path.joinpath("results.json").write_text(json.dumps({
+        "trials": 20, "stage_names": ["press_yellow", "press_pink", "press_blue"], "cumulative_success": success}))
+
+
+def test_tables_and_kept_notes(tmp_path):
+    out = tmp_path / "paper"
+    _result(out / "eval" / "push_buttons_sage_standard", [1.0, 0.95, 0.9])
+    _result(out / "eval" / "push_buttons_dp_standard", [0.7, 0.25, 0.15])
+    old = tmp_path / "RESULTS.md"
+    old.write_text("# old tables\n\n| stale | 0.00 |\n\n" + paper_table.NOTES_MARK + "\n\n## Reading\n\nkept text\n")
+    p = subprocess.run([sys.executable, str(ROOT / "launch" / "paper_table.py"), str(out), "--keep_notes", str(old)],
+                       capture_output=True, text=True, check=True)
+    text = p.stdout
+    assert "| SAGE | 1.00 | 0.95 | 0.90 | 20 |" in text
+    assert "| Diffusion Policy | 0.70 | 0.25 | 0.15 | 20 |" in text
+    assert "push_buttons (distracting)" not in text.split("Not run yet")[0]  # no results, no table
+    assert "sort_blocks (standard)" in text.split("Not run yet")[1]
+    assert "stale" not in text  # the old tables are replaced
+    assert text.rstrip().endswith("kept text") and paper_table.NOTES_MARK in text
+    # without the mark nothing is kept; without --keep_notes neither
+    old.write_text("# no mark\nkept text\n")
+    assert paper_table.kept_notes(old) == []
+    assert paper_table.kept_notes(tmp_path / "missing.md") == []
