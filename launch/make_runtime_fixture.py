@@ -70,14 +70,19 @@ def collect_scene(out: Path, task: str, episodes: int, scene_seed: int) -> None:
     from sage_jax.data.dataset import Dataset, Labels
     from sage_jax.sim import make_env, make_expert
     from sage_jax.sim.collect_lib import episode_seed
+    from sage_jax.sim.registry import parse_task
     from sage_jax.sim.rollout import expert_episode
 
+    name, _ = parse_task(task)
+    if name != "push_buttons":
+        raise ValueError(f"flag --task: {task!r}, expected push_buttons or one of its variants (the runtime "
+                         f"tests press buttons)")
     env = make_env(task, image_size=64)
     if (out / "manifest.json").exists():
         ds = Dataset.open(out)
     else:
         spec = env.spec
-        ds = Dataset.create(out, task="push_buttons", fps=spec.fps, stage_names=spec.stage_names,
+        ds = Dataset.create(out, task=name, fps=spec.fps, stage_names=spec.stage_names,
                             cameras={k: v[:2] for k, v in spec.cameras.items()}, proprio_dim=spec.proprio_dim,
                             action_dim=spec.action_dim, metadata={"source": "sim", "scene_seed": scene_seed,
                                                                   "sim_task": task, "image_size": 64, "collector": __file__})
