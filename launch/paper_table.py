@@ -10,7 +10,8 @@ import json
 import sys
 from pathlib import Path
 
-METHODS = (("sage", "SAGE"), ("dp", "Diffusion Policy"))
+# (eval directory tag, row label); sage_w0 is the same SAGE checkpoint sampled with guidance off
+METHODS = (("sage", "SAGE"), ("sage_w0", "SAGE, w = 0 (no guidance)"), ("dp", "Diffusion Policy"))
 PAPER_DP_LAST = {"sort_blocks": 0.25, "push_buttons": 0.40, "wipe_dish": 0.35}
 NOTES_MARK = "<!-- readings below: kept by launch/paper_table.py when the tables are regenerated -->"
 
@@ -18,6 +19,14 @@ NOTES_MARK = "<!-- readings below: kept by launch/paper_table.py when the tables
 def load(path):
     p = Path(path) / "results.json"
     return json.loads(p.read_text()) if p.exists() else None
+
+
+def row_label(label: str, result: dict | None) -> str:
+    """SAGE rows name the guidance scale their trials were sampled with (results.json's ``sampling``)."""
+    w = ((result or {}).get("sampling") or {}).get("guidance_scale")
+    if not label.startswith("SAGE") or w is None:
+        return label
+    return f"SAGE, w = {float(w):g}" + (" (no guidance)" if float(w) == 0 else "")
 
 
 def kept_notes(path) -> list[str]:
@@ -29,6 +38,11 @@ def kept_notes(path) -> list[str]:
     return lines[lines.index(NOTES_MARK):] if NOTES_MARK in lines else []
 
 
+def m_shown(label: str) -> bool:
+    """Rows shown as "not run" when their results are missing (the w = 0 ablation row is left out instead)."""
+    return "w = 0" not in label
+
+
 def main(out, keep_notes=None):
     out = Path(out)
     missing = []
@@ -38,6 +52,7 @@ def main(out, keep_notes=None):
     for task in ("push_buttons", "sort_blocks", "wipe_dish"):
         for variant in ("standard", "distracting"):
             rows = [(label, load(out / "eval" / f"{task}_{m}_{variant}")) for m, label in METHODS]
+            rows = [(row_label(label, r), r) for label, r in rows if r is not None or m_shown(label)]
             if not any(r for _, r in rows):
                 missing.append(f"{task} ({variant})")
                 continue
@@ -55,6 +70,7 @@ def main(out, keep_notes=None):
                 lines.append(f"\nPaper's Diffusion Policy at the last stage: {PAPER_DP_LAST[task]:.2f}.")
             lines.append("")
     rows = [(label, load(out / "eval" / f"sort_blocks_{m}_endless")) for m, label in METHODS]
+    rows = [(row_label(label, r), r) for label, r in rows]
     if any(r for _, r in rows):
         lines += ["## sort_blocks endless (consecutive correct grasps, goal 50)", "", "| method | per trial | mean |",
                   "|---|---|---|"]

@@ -2,7 +2,7 @@
 # The paper's simulation tables: for push_buttons, sort_blocks and wipe_dish, collect 150 demonstrations,
 # train SAGE and the Diffusion Policy baseline (model.use_state=False) with configs/sim_cpu.py, evaluate 20
 # trials on the standard and the distracting variant, run the endless sort_blocks protocol (3 trials), and
-# write RESULTS.md. It takes hours on a CPU, so every step is skipped when its result exists: rerun the same
+# write RESULTS.md. SAGE is evaluated with its trained guidance scale and again with guidance off (w = 0). It takes hours on a CPU, so every step is skipped when its result exists: rerun the same
 # command to continue where it stopped. It prints where it stands before each step.
 #   bash launch/paper_table.sh [OUT]        (default results/paper; CONFIG=configs/sim_gpu.py on a GPU)
 # Collect into a new OUT after the tasks or experts change: a dataset directory is appended to, not replaced.
@@ -36,21 +36,26 @@ for task in $TASKS; do
       echo "$(( $(date +%s) - start ))" > "$run/TRAIN_SECONDS_LAST_SITTING"
       touch "$run/TRAINED"
     fi
-    for variant in standard distracting; do
-      name=$([ "$variant" = standard ] && echo "$task" || echo "$task:distracting")
-      dest="$OUT/eval/${task}_${method}_${variant}"
-      if [ -f "$dest/results.json" ]; then say "$name/$method: evaluated (skip)"; continue; fi
-      say "$name/$method: $TRIALS trials -> $dest"
-      $PY -m sage_jax.evaluate --checkpoint "$run" --task "$name" --trials "$TRIALS" --out "$dest"
-    done
-    if [ "$task" = sort_blocks ]; then
-      dest="$OUT/eval/sort_blocks_${method}_endless"
-      if [ -f "$dest/results.json" ]; then say "endless/$method: evaluated (skip)"
-      else
-        say "endless/$method: 3 trials -> $dest"
-        $PY -m sage_jax.evaluate --checkpoint "$run" --task sort_blocks --endless --trials 3 --out "$dest"
+    # SAGE is evaluated twice: with its trained guidance scale, and with guidance off (w = 0: eps(m) alone)
+    evals=$([ "$method" = sage ] && echo "sage sage_w0" || echo "$method")
+    for ev in $evals; do
+      gflag=$([ "$ev" = sage_w0 ] && echo "--guidance_scale 0" || echo "")
+      for variant in standard distracting; do
+        name=$([ "$variant" = standard ] && echo "$task" || echo "$task:distracting")
+        dest="$OUT/eval/${task}_${ev}_${variant}"
+        if [ -f "$dest/results.json" ]; then say "$name/$ev: evaluated (skip)"; continue; fi
+        say "$name/$ev: $TRIALS trials -> $dest"
+        $PY -m sage_jax.evaluate --checkpoint "$run" --task "$name" --trials "$TRIALS" --out "$dest" $gflag
+      done
+      if [ "$task" = sort_blocks ]; then
+        dest="$OUT/eval/sort_blocks_${ev}_endless"
+        if [ -f "$dest/results.json" ]; then say "endless/$ev: evaluated (skip)"
+        else
+          say "endless/$ev: 3 trials -> $dest"
+          $PY -m sage_jax.evaluate --checkpoint "$run" --task sort_blocks --endless --trials 3 --out "$dest" $gflag
+        fi
       fi
-    fi
+    done
   done
 done
 # the tables are regenerated; the readings below RESULTS.md's notes mark are kept

@@ -11,22 +11,28 @@ sys.path.insert(0, str(ROOT / "launch"))
 import paper_table  # noqa: E402
 
 
-def _result(path: Path, success):
+def _result(path: Path, success, w=None):
     path.mkdir(parents=True)
     path.joinpath("results.json").write_text(json.dumps({
-        "trials": 20, "stage_names": ["press_yellow", "press_pink", "press_blue"], "cumulative_success": success}))
+        "trials": 20, "stage_names": ["press_yellow", "press_pink", "press_blue"], "cumulative_success": success,
+        **({"sampling": {"guidance_scale": w}} if w is not None else {})}))
 
 
 def test_tables_and_kept_notes(tmp_path):
     out = tmp_path / "paper"
-    _result(out / "eval" / "push_buttons_sage_standard", [1.0, 0.95, 0.9])
+    _result(out / "eval" / "push_buttons_sage_standard", [1.0, 0.95, 0.9], w=1.5)
+    _result(out / "eval" / "push_buttons_sage_w0_standard", [0.9, 0.8, 0.7], w=0.0)
     _result(out / "eval" / "push_buttons_dp_standard", [0.7, 0.25, 0.15])
+    _result(out / "eval" / "wipe_dish_dp_standard", [0.7, 0.25, 0.15])
     old = tmp_path / "RESULTS.md"
     old.write_text("# old tables\n\n| stale | 0.00 |\n\n" + paper_table.NOTES_MARK + "\n\n## Reading\n\nkept text\n")
     p = subprocess.run([sys.executable, str(ROOT / "launch" / "paper_table.py"), str(out), "--keep_notes", str(old)],
                        capture_output=True, text=True, check=True)
     text = p.stdout
-    assert "| SAGE | 1.00 | 0.95 | 0.90 | 20 |" in text
+    assert "| SAGE, w = 1.5 | 1.00 | 0.95 | 0.90 | 20 |" in text  # the row names the scale it was sampled with
+    assert "| SAGE, w = 0 (no guidance) | 0.90 | 0.80 | 0.70 | 20 |" in text
+    wipe = text.split("## wipe_dish (standard)")[1].split("##")[0]
+    assert "| SAGE | — | — | — | not run |" in wipe and "w = 0" not in wipe  # a missing ablation row is left out
     assert "| Diffusion Policy | 0.70 | 0.25 | 0.15 | 20 |" in text
     assert "push_buttons (distracting)" not in text.split("Not run yet")[0]  # no results, no table
     assert "sort_blocks (standard)" in text.split("Not run yet")[1]

@@ -199,3 +199,38 @@ def test_wipe_dish_arrangement():
         assert far >= 8
     finally:
         env.close()
+
+
+def test_sort_blocks_layout():
+    # Default layout: the blocks lie in the patch in front of the bin, turned at most BLOCK_YAW, all in view
+    # from the home pose; :scattered keeps the wider patch and the ±45° yaw of the first landings.
+    from sage_jax.sim.tasks import sort_blocks as sb
+
+    def block_poses(env):
+        out = []
+        for b in sorted(env.task.on_table):
+            q = env.body_quat(b)
+            out.append((env.body_pos(b)[:2], 2.0 * np.arctan2(q[3], q[0])))
+        return out
+
+    env = make_env("sort_blocks:distracting", image_size=32)
+    yaws = []
+    try:
+        for seed in range(20):
+            env.reset(seed=seed)
+            poses = block_poses(env)
+            assert len(poses) == 8
+            for xy, yaw in poses:
+                assert sb.BLOCK_X[0] <= xy[0] <= sb.BLOCK_X[1] and sb.BLOCK_Y[0] <= xy[1] <= sb.BLOCK_Y[1]
+                assert abs(yaw) <= sb.BLOCK_YAW + 1e-6
+                assert np.all(np.abs(env.camera_uv(np.r_[xy, sb.HALF])) < 0.9), (seed, xy)
+                yaws.append(yaw)
+        assert np.std(yaws) > 0.1  # the blocks do turn
+    finally:
+        env.close()
+    env = make_env("sort_blocks:scattered", image_size=32)
+    try:
+        yaws = [yaw for seed in range(10) for _, yaw in (env.reset(seed=seed), block_poses(env))[1]]
+        assert max(abs(y) for y in yaws) > sb.BLOCK_YAW + 0.1
+    finally:
+        env.close()

@@ -6,7 +6,7 @@ from sage_jax.sim.tasks.base import Task
 
 VARIANTS = {
     "push_buttons": (None, "distracting", "scattered"),
-    "sort_blocks": (None, "distracting", "endless"),
+    "sort_blocks": (None, "distracting", "endless", "scattered"),
     "wipe_dish": (None, "distracting", "scattered"),
 }
 

@@ -6,6 +6,14 @@ many went in, and with several blocks of each colour on the table the views at e
 
 ``endless``: the table is restocked after every placement to keep >= 2 red and >= 2 blue
 blocks; the trial counts consecutive correct grasps until the first wrong one or 50.
+
+Layouts:
+- default (and ``:distracting``, ``:endless``): the blocks lie in a 24 x 28 cm patch in front of the bin,
+  each turned at most ±0.3 rad (±17°), as blocks set out for sorting usually are; the gripper then always
+  takes a block across the same pair of faces.
+- ``:scattered``: a 28 x 34 cm patch and any yaw within ±45° (the layout of the first landings), where the
+  grasp flips between the two face pairs around ±45°; like the other tasks' scattered layouts it needs far
+  more training than a 2-core CPU gives in 45 minutes, and stays for GPU-sized runs.
 """
 
 from __future__ import annotations
@@ -26,8 +34,12 @@ HIDDEN_Z = -0.5  # where blocks in the bin go (under the table)
 BIN_HALF = 0.085  # outer half size
 OPENING_HALF = 0.065
 BIN_HEIGHT = 0.06
-BLOCK_X = (-0.64, -0.36)
-BLOCK_Y = (-0.26, 0.08)
+BLOCK_X = (-0.62, -0.38)
+BLOCK_Y = (-0.22, 0.06)
+BLOCK_YAW = 0.3
+SCATTERED_X = (-0.64, -0.36)
+SCATTERED_Y = (-0.26, 0.08)
+SCATTERED_YAW = np.pi / 4
 ENDLESS_GOAL = 50
 ENDLESS_MIN_EACH = 2
 
@@ -35,7 +47,8 @@ ENDLESS_MIN_EACH = 2
 class SortBlocks(Task):
     name = "sort_blocks"
     stage_names = ("red_1", "blue_1", "red_2", "blue_2")
-    variants = ("distracting", "endless")
+    variants = ("distracting", "endless", "scattered")
+    version = 2  # 2: the tighter patch and yaw range became the default layout
 
     def __init__(self, variant):
         super().__init__(variant)
@@ -45,6 +58,10 @@ class SortBlocks(Task):
         if variant == "distracting":
             self.blocks += ["yellow_0", "green_0"]
         self.grip_widths = {b: GRIP_WIDTH for b in self.blocks}
+        scattered = variant == "scattered"
+        self.block_x = SCATTERED_X if scattered else BLOCK_X
+        self.block_y = SCATTERED_Y if scattered else BLOCK_Y
+        self.block_yaw = SCATTERED_YAW if scattered else BLOCK_YAW
 
     @staticmethod
     def colour(block: str) -> str:
@@ -87,7 +104,7 @@ class SortBlocks(Task):
         self.correct_grasps = 0
         self.holding: str | None = None
         initial = [b for b in self.blocks if self.variant != "endless" or int(b.split("_")[1]) < 3]
-        xy = sample_positions(rng, len(initial), 0.075, BLOCK_X, BLOCK_Y)
+        xy = sample_positions(rng, len(initial), 0.075, self.block_x, self.block_y)
         for b, p in zip(initial, xy):
             self._put_on_table(b, p, rng)
         for b in self.blocks:
@@ -95,7 +112,7 @@ class SortBlocks(Task):
                 self.env.set_body(b, [0.0, 0.0, HIDDEN_Z])
 
     def _put_on_table(self, b: str, xy, rng) -> None:
-        self.env.set_body(b, [xy[0], xy[1], HALF], self.env.yaw_quat(rng.uniform(-np.pi / 4, np.pi / 4)))
+        self.env.set_body(b, [xy[0], xy[1], HALF], self.env.yaw_quat(rng.uniform(-self.block_yaw, self.block_yaw)))
         self.on_table.add(b)
 
     def table_blocks(self, colour: str | None = None) -> list[str]:
@@ -142,7 +159,7 @@ class SortBlocks(Task):
             while len(self.table_blocks(colour)) < ENDLESS_MIN_EACH and spare:
                 b = spare.pop(0)
                 avoid = [(self.env.body_pos(o)[:2], 0.075) for o in self.on_table] + [(tcp[:2], 0.1)]
-                xy = sample_positions(self.rng, 1, 0.0, BLOCK_X, BLOCK_Y, avoid=avoid)[0]
+                xy = sample_positions(self.rng, 1, 0.0, self.block_x, self.block_y, avoid=avoid)[0]
                 self._put_on_table(b, xy, self.rng)
                 self.log("restock", b)
 
