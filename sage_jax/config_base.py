@@ -82,6 +82,10 @@ def default_config() -> ml_collections.ConfigDict:
     c.train.scheduled_sampling_max = 0.5  # final probability of feeding the model's own previous estimate
     c.train.scheduled_sampling_ramp = 0.3  # fraction of training over which it ramps up from 0
     c.train.diffusion_frames = 1  # last window frames that get the diffusion loss
+    # stale previous stage: with this probability a window's previous-stage input is the label of
+    # 1..stage_prev_lag_frames frames further back (teaches catching up after a missed transition)
+    c.train.stage_prev_lag_prob = 0.0
+    c.train.stage_prev_lag_frames = 5
     c.train.log_every = 50
     c.train.checkpoint_every = 1000
     c.train.keep_checkpoints = 3

@@ -74,6 +74,30 @@ def test_window_sampler_edge_padding(ramp_dataset):
     np.testing.assert_array_equal(s.batch(0, 5, 8, shard=(1, 2))["proprio"], b1["proprio"][4:])
 
 
+def test_stale_previous_stage(ramp_dataset):
+    # stage_prev_lag=(p, k): with probability p the previous-stage input is the label 1..k frames further
+    # back. Frames 0-9 are stage a, 10-19 stage b: only windows that start just after frame 10 can change.
+    spec = WindowSpec(window=2, n_obs_steps=2, horizon=4, n_action_steps=2)
+    tr = DataTransform.fit(ramp_dataset, [0], "none")
+    s = WindowSampler(ramp_dataset, [0], spec, tr, stage_prev_lag=(1.0, 3))
+    assert s.index[13].tolist() == [0, 13]
+    # the window ending at t covers frames t-1, t; its previous-stage input is frame t-2-j's label
+    b = s.get(np.array([13, 11, 12, 13, 13, 13]), np.array([0, 1, 1, 1, 2, 3]))
+    np.testing.assert_array_equal(b["stage_prev"].argmax(-1), [1, 0, 0, 1, 0, 0])  # frames 11, 8, 9, 10, 9, 8
+    np.testing.assert_array_equal(b["stage"][:, 0].argmax(-1), [1] * 6)  # the targets do not move
+    lags = s.sample_lags(0, 7, 4096)
+    assert set(np.unique(lags)) == {1, 2, 3}
+    np.testing.assert_array_equal(lags, s.sample_lags(0, 7, 4096))  # a function of (seed, step): resumable
+    half = WindowSampler(ramp_dataset, [0], spec, tr, stage_prev_lag=(0.5, 3)).sample_lags(0, 7, 4096)
+    assert 0.45 < np.mean(half > 0) < 0.55
+    off = WindowSampler(ramp_dataset, [0], spec, tr)
+    assert not off.sample_lags(0, 7, 64).any()
+    np.testing.assert_array_equal(off.batch(0, 3, 16)["stage_prev"],
+                                  off.get(off.sample_indices(0, 3, 16))["stage_prev"])
+    with pytest.raises(ValueError, match="stage_prev_lag_prob"):
+        WindowSampler(ramp_dataset, [0], spec, tr, stage_prev_lag=(0.5, 0))
+
+
 def test_sampler_requires_labels(tmp_path):
     ds = Dataset.create(tmp_path / "d", task="t", fps=10, stage_names=["a"], cameras={"camera0": (4, 4)})
     ds.append_episode(rgb={"camera0": np.zeros((3, 4, 4, 3), np.uint8)}, proprio=np.zeros((3, 7), np.float32),

@@ -5,6 +5,12 @@ For a window ending at frame t (its last scanned frame) a sample holds
   * the action chunk (``horizon`` actions from frame s−n_obs+1) of each of the last
     ``diffusion_frames`` window frames s (edge-padded after the last frame),
   * stage targets q_s of the L window frames and the previous-stage input of the first.
+
+Stale previous stage (``stage_prev_lag=(p, k)``, off by default): with probability p a window's
+previous-stage input is the label of 1..k frames further back instead of q_{t-1}. Away from a stage
+boundary that is the same label; just after one it is the stage before the boundary, so the state
+transition also learns to catch up when its own estimate missed a transition by a few frames (in closed
+loop a policy's own press or grasp looks a little different from the demonstrator's).
 Window ends follow Diffusion Policy's padding: pad before = n_obs_steps − 1 and
 pad after = n_action_steps − 1, i.e. t ∈ [0, T − horizon + n_action_steps + n_obs_steps − 2].
 
@@ -42,11 +48,17 @@ class WindowSpec:
 
 class WindowSampler:
     def __init__(self, dataset: Dataset, episode_indices: Sequence[int], spec: WindowSpec, transform: DataTransform,
-                 *, soft_label_delta: int = 0, require_labels: bool = True, initial_stage: int = 0):
+                 *, soft_label_delta: int = 0, require_labels: bool = True, initial_stage: int = 0,
+                 stage_prev_lag: tuple[float, int] = (0.0, 0)):
         if not episode_indices:
             raise DatasetError(f"{dataset.root}: no episodes to sample from")
         if spec.diffusion_frames < 1 or spec.diffusion_frames > spec.window:
             raise ValueError(f"train.diffusion_frames={spec.diffusion_frames}: expected 1..data.window ({spec.window})")
+        lag_p, lag_k = float(stage_prev_lag[0]), int(stage_prev_lag[1])
+        if not 0.0 <= lag_p <= 1.0 or lag_k < 0 or (lag_p > 0 and lag_k < 1):
+            raise ValueError(f"train.stage_prev_lag_prob={lag_p}, train.stage_prev_lag_frames={lag_k}: expected a "
+                             f"probability in [0, 1] and, when it is above 0, at least 1 frame")
+        self.stage_prev_lag = (lag_p, lag_k)
         self.dataset, self.spec, self.transform = dataset, spec, transform
         self.cameras = list(dataset.cameras)
         self.num_stages = dataset.num_stages
@@ -83,7 +95,15 @@ class WindowSampler:
         rng = np.random.default_rng([seed, step])
         return rng.integers(0, len(self.index), batch_size)
 
-    def get(self, rows: np.ndarray) -> dict:
+    def sample_lags(self, seed: int, step: int, batch_size: int) -> np.ndarray:
+        """Per row, how many extra frames back the previous-stage input is taken from (0 = q_{t-1})."""
+        p, k = self.stage_prev_lag
+        if p <= 0:
+            return np.zeros(batch_size, np.int64)
+        rng = np.random.default_rng([seed, step, 1])
+        return np.where(rng.random(batch_size) < p, rng.integers(1, k + 1, batch_size), 0)
+
+    def get(self, rows: np.ndarray, lags: np.ndarray | None = None) -> dict:
         s = self.spec
         n = len(rows)
         images = {c: np.empty((n, s.frames) + tuple(self.dataset.cameras[c]), np.uint8) for c in self.cameras}
@@ -100,7 +120,7 @@ class WindowSampler:
             proprio[b] = self._proprio[j][frame_idx]
             win = np.arange(t - s.window + 1, t + 1)
             q[b] = self._q[j][np.clip(win, 0, T - 1)]
-            first = win[0] - 1
+            first = win[0] - 1 - (int(lags[b]) if lags is not None else 0)
             if first < 0:
                 q_prev[b] = np.eye(self.num_stages, dtype=np.float32)[self.initial_stage]
             else:
@@ -115,9 +135,10 @@ class WindowSampler:
     def batch(self, seed: int, step: int, batch_size: int, shard: tuple[int, int] = (0, 1)) -> dict:
         """The batch of ``step``; ``shard=(i, n)`` returns the i-th of n equal slices (one per host)."""
         rows = self.sample_indices(seed, step, batch_size)
+        lags = self.sample_lags(seed, step, batch_size)
         i, n = shard
         per = batch_size // n
-        return self.get(rows[i * per:(i + 1) * per])
+        return self.get(rows[i * per:(i + 1) * per], lags[i * per:(i + 1) * per])
 
 
 class Prefetcher:

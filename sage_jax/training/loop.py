@@ -115,7 +115,9 @@ def train_and_evaluate(config, workdir) -> dict:
                        min(int(config.train.diffusion_frames), window))
     sampler = WindowSampler(dataset, train_eps, wspec, transform,
                             soft_label_delta=delta_frames(float(config.data.soft_label_delta_s), dataset.fps),
-                            require_labels=model_spec.use_state, initial_stage=int(config.data.initial_stage))
+                            require_labels=model_spec.use_state, initial_stage=int(config.data.initial_stage),
+                            stage_prev_lag=(float(config.train.stage_prev_lag_prob),
+                                            int(config.train.stage_prev_lag_frames)))
     assets = build_assets(config, dataset, transform, model_spec, train_eps, val_eps)
 
     batch_size = int(config.train.batch_size)
