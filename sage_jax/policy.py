@@ -38,6 +38,11 @@ class Policy:
         self._compile()
         self.reset()
 
+    @property
+    def has_stage_estimate(self) -> bool:
+        """False for the Diffusion Policy baseline (``model.use_state=False``), whose stage_probs are uniform."""
+        return bool(self.model.spec.use_state)
+
     # ------------------------------------------------------------------ loading
     @classmethod
     def load(cls, checkpoint, *, step: int | None = None, guidance_scale: float | None = None,

@@ -28,6 +28,7 @@ def heading_target(chunk_xy, num_stages):
 
 def held_out_scores(workdir, dataset):
     policy = Policy.load(workdir)
+    assert policy.has_stage_estimate == policy.model.spec.use_state  # evaluate reports no accuracy for DP
     held_out = json.loads((workdir / "val_episodes.json").read_text())
     K = dataset.num_stages
     correct = total = 0

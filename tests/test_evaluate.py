@@ -27,6 +27,9 @@ def test_evaluate_expert_policy_writes_table_timelines_video(tmp_path):
     assert "| push_buttons | 1.00 | 1.00 | 1.00 |" in md
     j = json.loads((tmp_path / "results.json").read_text())
     assert j["trials"] == 2 and j["per_trial"][0]["stage_accuracy"] == 1.0
+    policy.has_stage_estimate = False  # as Policy reports for a model.use_state=False checkpoint
+    s = evaluate(policy, "push_buttons", trials=1, env=env, log=lambda m: None)
+    assert s["per_trial"][0]["stage_accuracy"] is None
 
 
 def test_chunks_are_requested_every_n_action_steps(tmp_path):

@@ -241,8 +241,9 @@ def evaluate(policy, task: str, trials: int = 20, out=None, *, video: bool = Fal
                 _write_video(out / "videos" / f"trial_{i:03d}.mp4", r.pop("frames"), r["truth"], r["stage_probs"],
                              env.spec.stage_names, env.spec.fps)
         r.pop("frames", None)
+        # a policy without a stage estimate (the DP baseline) reports uniform probabilities: no accuracy
         acc = np.mean([np.argmax(p) == g for p, g in zip(r["stage_probs"], r["truth"])]) if r["steps"] else 0.0
-        r["stage_accuracy"] = float(acc)
+        r["stage_accuracy"] = float(acc) if getattr(policy, "has_stage_estimate", True) else None
         r.pop("stage_probs")
         r.pop("truth")
         per_trial.append(r)
