@@ -38,7 +38,7 @@ def kept_notes(path) -> list[str]:
     return lines[lines.index(NOTES_MARK):] if NOTES_MARK in lines else []
 
 
-def m_shown(label: str) -> bool:
+def shown_when_missing(label: str) -> bool:
     """Rows shown as "not run" when their results are missing (the w = 0 ablation row is left out instead)."""
     return "w = 0" not in label
 
@@ -52,7 +52,7 @@ def main(out, keep_notes=None):
     for task in ("push_buttons", "sort_blocks", "wipe_dish"):
         for variant in ("standard", "distracting"):
             rows = [(label, load(out / "eval" / f"{task}_{m}_{variant}")) for m, label in METHODS]
-            rows = [(row_label(label, r), r) for label, r in rows if r is not None or m_shown(label)]
+            rows = [(row_label(label, r), r) for label, r in rows if r is not None or shown_when_missing(label)]
             if not any(r for _, r in rows):
                 missing.append(f"{task} ({variant})")
                 continue

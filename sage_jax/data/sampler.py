@@ -5,17 +5,17 @@ For a window ending at frame t (its last scanned frame) a sample holds
   * the action chunk (``horizon`` actions from frame s−n_obs+1) of each of the last
     ``diffusion_frames`` window frames s (edge-padded after the last frame),
   * stage targets q_s of the L window frames and the previous-stage input of the first.
+Window ends follow Diffusion Policy's padding: pad before = n_obs_steps − 1 and
+pad after = n_action_steps − 1, i.e. t ∈ [0, T − horizon + n_action_steps + n_obs_steps − 2].
+
+Batches are a deterministic function of (seed, step), so a resumed run sees exactly
+the batches an uninterrupted run would have seen.
 
 Stale previous stage (``stage_prev_lag=(p, k)``, off by default): with probability p a window's
 previous-stage input is the label of 1..k frames further back instead of q_{t-1}. Away from a stage
 boundary that is the same label; just after one it is the stage before the boundary, so the state
 transition also learns to catch up when its own estimate missed a transition by a few frames (in closed
 loop a policy's own press or grasp looks a little different from the demonstrator's).
-Window ends follow Diffusion Policy's padding: pad before = n_obs_steps − 1 and
-pad after = n_action_steps − 1, i.e. t ∈ [0, T − horizon + n_action_steps + n_obs_steps − 2].
-
-Batches are a deterministic function of (seed, step), so a resumed run sees exactly
-the batches an uninterrupted run would have seen.
 """
 
 from __future__ import annotations
