@@ -1,9 +1,13 @@
-"""Where a push_buttons policy went: replay closed-loop trials and report, per trial, the closest approach
-to the first button (distance in the table plane, and the TCP height there), the lowest TCP height, the
-final TCP position and how many frames the policy spent in each predicted stage. A diagnosis for a
-checkpoint whose success table says only "0/3 stages".
+"""Where a policy went: replay closed-loop trials and report, per trial, how many frames the policy spent
+in each predicted stage, the task's events (grasps, drops, placements, presses, with their steps), the
+lowest and the final TCP position, and on push_buttons the closest approach to the first button
+(distance in the table plane, and the TCP height there). A diagnosis for a checkpoint whose success
+table says only "0/3 stages".
 
-    python launch/trial_trace.py --checkpoint runs/pb_sage --seeds 0:6 [--step N] --out trace.json
+    python launch/trial_trace.py --checkpoint runs/pb_sage --seeds 0:6 [--task sort_blocks] [--step N] --out trace.json
+
+--seeds are scene seeds; `sage_jax.evaluate`'s trial i uses scene seed evaluation_seed(--seed, i)
+(listed per trial in its results.json).
 """
 
 from __future__ import annotations
@@ -15,7 +19,7 @@ from absl import app, flags
 FLAGS = flags.FLAGS
 flags.DEFINE_string("checkpoint", None, "Checkpoint directory.", required=True)
 flags.DEFINE_integer("step", None, "Checkpoint step (default: the latest).")
-flags.DEFINE_string("task", "push_buttons", "push_buttons or push_buttons:distracting.")
+flags.DEFINE_string("task", "push_buttons", "task[:variant], e.g. push_buttons or sort_blocks:distracting.")
 flags.DEFINE_string("seeds", "0:6", "Trial scene seeds, START:STOP.")
 flags.DEFINE_string("out", "trial_trace.json", "Output JSON.")
 flags.DEFINE_float("guidance_scale", None, "Classifier-free guidance w (default: the checkpoint's).")

@@ -133,6 +133,15 @@ def test_trial_trace_reports_where_the_policy_went():
     assert row["stages_completed"] == 3
     assert row["closest_to_first_button_mm"] < 10 and row["lowest_height_m"] < 0.037
     assert sum(row["frames_per_predicted_stage"]) > 50 and min(row["frames_per_predicted_stage"]) > 0
+    assert [e[0] for e in row["events"]].count("stage_completed") == 3
+    env = make_env("sort_blocks", image_size=32)  # any task: its event log says what was grasped and placed
+    try:
+        row = trace(env, ExpertPolicy(env), seed=2)
+    finally:
+        env.close()
+    kinds = [e[0] for e in row["events"]]
+    assert row["stages_completed"] == 4 and kinds.count("grasp") == 4 and kinds.count("place") == 4
+    assert "closest_to_first_button_mm" not in row and row["lowest_height_m"] < 0.05
 
 
 def test_evaluate_overrides_guidance_and_denoising_steps(tmp_path):
