@@ -19,6 +19,13 @@ TRIALS=${TRIALS:-20}
 TASKS=${TASKS:-"push_buttons sort_blocks wipe_dish"}
 mkdir -p "$OUT"
 say() { echo "[paper_table $(date +%H:%M:%S)] $*"; }
+# evaluate LABEL DEST ARGS...: sage_jax.evaluate ARGS --out DEST, unless DEST already holds results
+evaluate() {
+  local label=$1 dest=$2; shift 2
+  if [ -f "$dest/results.json" ]; then say "$label: evaluated (skip)"; return; fi
+  say "$label -> $dest"
+  $PY -m sage_jax.evaluate "$@" --out "$dest"
+}
 
 for task in $TASKS; do
   data="$OUT/data/$task"
@@ -42,18 +49,12 @@ for task in $TASKS; do
       gflag=$([ "$ev" = sage_w0 ] && echo "--guidance_scale 0" || echo "")
       for variant in standard distracting; do
         name=$([ "$variant" = standard ] && echo "$task" || echo "$task:distracting")
-        dest="$OUT/eval/${task}_${ev}_${variant}"
-        if [ -f "$dest/results.json" ]; then say "$name/$ev: evaluated (skip)"; continue; fi
-        say "$name/$ev: $TRIALS trials -> $dest"
-        $PY -m sage_jax.evaluate --checkpoint "$run" --task "$name" --trials "$TRIALS" --out "$dest" $gflag
+        evaluate "$name/$ev: $TRIALS trials" "$OUT/eval/${task}_${ev}_${variant}" \
+          --checkpoint "$run" --task "$name" --trials "$TRIALS" $gflag
       done
       if [ "$task" = sort_blocks ]; then
-        dest="$OUT/eval/sort_blocks_${ev}_endless"
-        if [ -f "$dest/results.json" ]; then say "endless/$ev: evaluated (skip)"
-        else
-          say "endless/$ev: 3 trials -> $dest"
-          $PY -m sage_jax.evaluate --checkpoint "$run" --task sort_blocks --endless --trials 3 --out "$dest" $gflag
-        fi
+        evaluate "endless/$ev: 3 trials" "$OUT/eval/sort_blocks_${ev}_endless" \
+          --checkpoint "$run" --task sort_blocks --endless --trials 3 $gflag
       fi
     done
   done

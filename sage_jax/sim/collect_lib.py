@@ -60,8 +60,10 @@ def _format_eta(seconds: float) -> str:
 
 def _open_or_create(out: Path, task: str, variant, image_size: int, boundary: str, seed: int, env_spec,
                     task_version: int = 1) -> Dataset:
-    wanted = {"variant": variant, "boundary": boundary, "seed": int(seed), "image_size": int(image_size),
-              "task_version": int(task_version)}
+    # flag settings a dataset must share with this call; the task version is checked apart, since a dataset
+    # that records none is version 1
+    settings = {"variant": variant, "boundary": boundary, "seed": int(seed), "image_size": int(image_size)}
+    wanted = {**settings, "task_version": int(task_version)}
     if (out / "manifest.json").exists():
         ds = Dataset.open(out)
         if ds.task != task:
@@ -73,7 +75,7 @@ def _open_or_create(out: Path, task: str, variant, image_size: int, boundary: st
             raise ValueError(f"{out}: dataset was collected with version {old_version} of task {task!r}, and this "
                              f"code makes version {wanted['task_version']} (its scene or expert changed); choose "
                              f"another --out")
-        for key, value in wanted.items():
+        for key, value in settings.items():
             if meta.get(key, value) != value:
                 raise ValueError(f"{out}: dataset was collected with {key}={meta.get(key)!r}, not {value!r} "
                                  f"(flag --{key if key != 'variant' else 'task'}); choose another --out to change it")
