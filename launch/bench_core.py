@@ -140,17 +140,19 @@ def part_train(config, batch: int, iters: int, warmup: int, use_state: bool) -> 
             "xla_buffers_mb": xla_mb}
 
 
-def part_infer(config, iters: int, warmup: int, guided: bool) -> dict:
+def part_infer(config, iters: int, warmup: int, guided: bool, weights_dtype: str = "float32") -> dict:
     import jax
     import jax.numpy as jnp
     import numpy as np
     from sage_jax.inference import SamplingConfig, initial_carry, policy_step
     from sage_jax.models import diffusion
+    from sage_jax.models.precision import inference_weights
     from sage_jax.models.sage import init_params
 
     model = build(config, True)
     crop = config.data.crop
     params = jax.jit(lambda r: init_params(model, r, {"camera0": (crop, crop, 3)}))(jax.random.PRNGKey(0))
+    params = inference_weights(params, weights_dtype)  # as Policy.load(weights_dtype=...) does
     host_memory.release_freed_memory()
     schedule = diffusion.make_schedule(100)
     cfg = SamplingConfig(crop=crop, guidance_scale=1.0 if guided else 0.0, inference_steps=10)
@@ -168,7 +170,8 @@ def part_infer(config, iters: int, warmup: int, guided: bool) -> dict:
         chunk.block_until_ready()
         if i >= warmup:
             times.append(time.perf_counter() - t0)
-    return {"guided": guided, "ddim_steps": 10, "batch": 1, **summarize(times), "peak_rss_mb": round(host_memory.peak_rss_mb(), 1)}
+    return {"guided": guided, "weights_dtype": weights_dtype, "ddim_steps": 10, "batch": 1, **summarize(times),
+            "peak_rss_mb": round(host_memory.peak_rss_mb(), 1)}
 
 
 def run_part(args_list) -> dict:
@@ -191,6 +194,8 @@ def main():
     ap.add_argument("--infer_warmup", type=int, default=3)
     ap.add_argument("--use_state", type=int, default=1)
     ap.add_argument("--guided", type=int, default=1)
+    ap.add_argument("--weights_dtype", choices=["float32", "bfloat16"], default="float32",
+                    help="the noise predictor's conv weights at inference (Policy.load(weights_dtype=...))")
     ap.add_argument("--out", default="bench_core.json")
     args = ap.parse_args()
     if args.part != "all":
@@ -198,7 +203,7 @@ def main():
         if args.part == "train":
             res = part_train(config, args.batch, args.train_iters, args.train_warmup, bool(args.use_state))
         elif args.part == "infer":
-            res = part_infer(config, args.infer_iters, args.infer_warmup, bool(args.guided))
+            res = part_infer(config, args.infer_iters, args.infer_warmup, bool(args.guided), args.weights_dtype)
         else:
             res = {"gemm_gflops": round(gemm_rate(), 1)}
         print(json.dumps(res))
@@ -221,11 +226,12 @@ def main():
             results["train"][name] = r
             print(json.dumps(r), file=sys.stderr)
     results["policy_step"] = {}
-    for guided in (1, 0):
-        print(f"policy_step guided={guided} ...", file=sys.stderr)
-        results["policy_step"]["guided" if guided else "unguided"] = run_part(
-            ["--part", "infer", "--guided", str(guided), "--infer_iters", str(args.infer_iters),
-             "--infer_warmup", str(args.infer_warmup)] + common)
+    for name, guided, weights_dtype in (("guided", 1, "float32"), ("unguided", 0, "float32"),
+                                        ("guided_bfloat16", 1, "bfloat16")):
+        print(f"policy_step {name} ...", file=sys.stderr)
+        results["policy_step"][name] = run_part(
+            ["--part", "infer", "--guided", str(guided), "--weights_dtype", weights_dtype,
+             "--infer_iters", str(args.infer_iters), "--infer_warmup", str(args.infer_warmup)] + common)
     Path(args.out).write_text(json.dumps(results, indent=1) + "\n")
     print(json.dumps(results, indent=1))
 

@@ -32,6 +32,8 @@ _STEP = flags.DEFINE_integer("step", None, "checkpoint step to evaluate (default
 _GUIDANCE = flags.DEFINE_float("guidance_scale", None, "classifier-free guidance w (default: the checkpoint's; "
                                "0 = the state-conditioned branch alone)")
 _INFER_STEPS = flags.DEFINE_integer("inference_steps", None, "denoising steps per chunk (default: the checkpoint's)")
+_WEIGHTS_DTYPE = flags.DEFINE_enum("weights_dtype", "float32", ["float32", "bfloat16"],
+                                   "noise predictor conv weights at inference (bfloat16: faster chunks on CPU)")
 
 
 def main(argv) -> None:
@@ -59,7 +61,7 @@ def main(argv) -> None:
     except ValueError as e:
         raise app.UsageError(f"flag {e}") from e
     policy = Policy.load(_CHECKPOINT.value, step=_STEP.value, guidance_scale=_GUIDANCE.value,
-                         inference_steps=_INFER_STEPS.value)
+                         inference_steps=_INFER_STEPS.value, weights_dtype=_WEIGHTS_DTYPE.value)
     out = _OUT.value or str(Path(_CHECKPOINT.value) / "eval" / (_TASK.value.replace(":", "_")
                                                                + ("_endless" if _ENDLESS.value else "")
                                                                + ("_inject" if _INJECT.value else "")))

@@ -20,7 +20,7 @@ import numpy as np
 
 from sage_jax.data.transforms import DataTransform
 from sage_jax.inference import SamplingConfig, initial_carry, policy_step, stage_step
-from sage_jax.models import diffusion
+from sage_jax.models import diffusion, precision
 from sage_jax.models.sage import SAGE, init_params
 from sage_jax.policy_api import PolicyOutput, PolicySpec, check_sampling_overrides
 from sage_jax.training import builder
@@ -29,7 +29,10 @@ from sage_jax.training.checkpoint import Checkpointer, abstract_like, find_check
 
 class Policy:
     def __init__(self, model: SAGE, params, transform: DataTransform, spec: PolicySpec, sampling: SamplingConfig,
-                 schedule: diffusion.Schedule, config: Mapping, *, seed: int = 0, checkpoint_step: int | None = None):
+                 schedule: diffusion.Schedule, config: Mapping, *, seed: int = 0, checkpoint_step: int | None = None,
+                 weights_dtype: str = "float32"):
+        self.weights_dtype = precision.check_weights_dtype(weights_dtype)
+        params = precision.inference_weights(params, weights_dtype)
         self.model, self.params, self.transform, self.spec = model, params, transform, spec
         self.sampling, self.schedule, self.config = sampling, schedule, dict(config)
         self.checkpoint_step = checkpoint_step
@@ -46,8 +49,11 @@ class Policy:
     # ------------------------------------------------------------------ loading
     @classmethod
     def load(cls, checkpoint, *, step: int | None = None, guidance_scale: float | None = None,
-             inference_steps: int | None = None, seed: int = 0) -> "Policy":
+             inference_steps: int | None = None, seed: int = 0, weights_dtype: str = "float32") -> "Policy":
+        """``weights_dtype="bfloat16"`` stores the noise predictor's conv kernels in bfloat16 (faster chunks on
+        CPU, see `sage_jax.models.precision`); the default keeps the checkpoint's float32 weights."""
         check_sampling_overrides(guidance_scale, inference_steps)
+        precision.check_weights_dtype(weights_dtype)
         ckpt = Checkpointer(find_checkpoint_dir(checkpoint), read_only=True)
         step = ckpt.latest_step() if step is None else step
         assets = ckpt.restore_assets(step)
@@ -70,7 +76,7 @@ class Policy:
             prediction_type=diffusion.prediction_type_of(d))
         schedule = diffusion.make_schedule(int(d["train_timesteps"]), str(d["beta_schedule"]))
         return cls(model, params, DataTransform.from_json(assets["transform"]), spec, sampling, schedule, config,
-                   seed=seed, checkpoint_step=step)
+                   seed=seed, checkpoint_step=step, weights_dtype=weights_dtype)
 
     @property
     def robot_limits(self) -> dict:

@@ -63,6 +63,8 @@ flags.DEFINE_integer("sim_seed", 0, "Sim scene seed.")
 flags.DEFINE_bool("emulate", False, "ur5: start an emulated UR controller at --robot_ip backed by the sim scene.")
 flags.DEFINE_float("guidance_scale", None, "Classifier-free guidance w (default: the checkpoint's).")
 flags.DEFINE_integer("inference_steps", None, "Denoising steps per chunk (default: the checkpoint's).")
+flags.DEFINE_enum("weights_dtype", "float32", ["float32", "bfloat16"],
+                  "Noise predictor conv weights at inference (bfloat16: faster action chunks on a CPU).")
 flags.DEFINE_string("summary_json", None, "Write the run summary (exit code, message, timings) to this JSON file.")
 
 
@@ -94,7 +96,8 @@ def main(argv):
                     gripper_tool_do=FLAGS.gripper_tool_do, sim_task=FLAGS.sim_task, sim_seed=FLAGS.sim_seed,
                     emulate=FLAGS.emulate, watchdog_hz=FLAGS.watchdog_hz,
                     rt_priority=FLAGS.rt_priority, servo_process=FLAGS.servo_process,
-                    guidance_scale=FLAGS.guidance_scale, inference_steps=FLAGS.inference_steps)
+                    guidance_scale=FLAGS.guidance_scale, inference_steps=FLAGS.inference_steps,
+                    weights_dtype=FLAGS.weights_dtype)
     result = run(cfg, log=lambda *a: print(*a, flush=True))
     if FLAGS.summary_json:
         with open(FLAGS.summary_json, "w") as f:

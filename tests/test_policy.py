@@ -70,3 +70,34 @@ def test_chunked_episode_encoder_equals_one_call(policy, synthetic_dataset):
     chunked = encode_frames_chunked(policy.model, policy.params, images, proprio, crop, chunk=10)
     assert chunked.shape == whole.shape == (2, t, policy.model.spec.frame_feature_dim)
     np.testing.assert_allclose(np.asarray(chunked), np.asarray(whole), rtol=1e-5, atol=1e-5)
+
+
+def test_bfloat16_weights_keep_the_stage_estimate_and_nearly_the_chunk(trained_sage, synthetic_dataset):
+    import jax
+    import jax.numpy as jnp
+
+    exact = Policy.load(trained_sage, seed=7)
+    fast = Policy.load(trained_sage, seed=7, weights_dtype="bfloat16")
+    assert fast.weights_dtype == "bfloat16" and exact.weights_dtype == "float32"
+    unet = jax.tree_util.tree_leaves_with_path(fast.params["noise_predictor"])
+    conv = [v for p, v in unet if v.ndim == 3]
+    assert conv and all(v.dtype == jnp.bfloat16 for v in conv)
+    assert all(v.dtype == jnp.float32 for p, v in unet if v.ndim != 3)  # Dense, GroupNorm, biases
+    assert all(v.dtype == jnp.float32 for k, sub in fast.params.items() if k != "noise_predictor"
+               for v in jax.tree.leaves(sub))
+    ep = synthetic_dataset.load_episode(0)
+    chunks = []
+    for p in (exact, fast):
+        p.reset()
+        for t in range(3):
+            p.step(obs(ep, t), sample_chunk=False)
+        chunks.append(p.step(obs(ep, 3), sample_chunk=True))
+    f32, bf16 = chunks
+    # the stage estimate does not touch the noise predictor: identical
+    np.testing.assert_allclose(bf16.stage_probs, f32.stage_probs, rtol=0, atol=1e-6)
+    assert bf16.action_chunk.dtype == f32.action_chunk.dtype
+    # the same noise, denoised with bfloat16 matmuls: within a few percent of the position range
+    spread = np.ptp(np.asarray(ep.proprio[:, :3]), axis=0).max()
+    assert np.abs(bf16.action_chunk[:, :3] - f32.action_chunk[:, :3]).max() < 0.05 * spread
+    with pytest.raises(ValueError, match="weights_dtype='float16': expected one of float32, bfloat16"):
+        Policy.load(trained_sage, weights_dtype="float16")

@@ -5,6 +5,9 @@ The 1-D convolutions of the UNet are written as shifted slices + one matmul
 kernel (the UNet's deepest level at horizon 16) is 60-200x slower than this form
 (see shared/reference/xla_cpu.md); on GPU the form costs the same as a convolution.
 Weights keep PyTorch's semantics (kernel [K, C_in, C_out], zero padding).
+
+A kernel stored in bfloat16 (`sage_jax.models.precision.inference_weights`) makes its matmul run
+in bfloat16 with float32 accumulation; activations, biases and everything else stay float32.
 """
 
 from __future__ import annotations
@@ -17,6 +20,13 @@ import flax.linen as nn
 def mish(x):
     """Mish activation x * tanh(softplus(x)) (used throughout Diffusion Policy's UNet)."""
     return x * jnp.tanh(jax.nn.softplus(x))
+
+
+def _matmul(x, kernel):
+    """x @ kernel, in the kernel's dtype when that is narrower than x's (float32 accumulation, float32 out)."""
+    if kernel.dtype == x.dtype:
+        return x @ kernel
+    return jnp.matmul(x.astype(kernel.dtype), kernel, preferred_element_type=jnp.float32)
 
 
 def _shifted_stack(x, kernel_size: int, pad_left: int, pad_right: int):
@@ -44,11 +54,11 @@ class Conv1d(nn.Module):
         kernel = self.param("kernel", _uniform(bound), (k, cin, self.features))
         bias = self.param("bias", _uniform(bound), (self.features,))
         if k == 1 and self.stride == 1:
-            return x @ kernel[0] + bias
+            return _matmul(x, kernel[0]) + bias
         cols = _shifted_stack(x, k, pad, pad)
         if self.stride > 1:
             cols = cols[:, ::self.stride]
-        return cols @ kernel.reshape(k * cin, self.features) + bias
+        return _matmul(cols, kernel.reshape(k * cin, self.features)) + bias
 
 
 class ConvTranspose1dX2(nn.Module):
@@ -69,8 +79,8 @@ class ConvTranspose1dX2(nn.Module):
         zero = jnp.zeros_like(x[:, :1])
         x_prev = jnp.concatenate([zero, x[:, :-1]], axis=1)  # x[j-1]
         x_next = jnp.concatenate([x[:, 1:], zero], axis=1)  # x[j+1]
-        even = jnp.concatenate([x, x_prev], -1) @ jnp.concatenate([kernel[1], kernel[3]], 0)
-        odd = jnp.concatenate([x_next, x], -1) @ jnp.concatenate([kernel[0], kernel[2]], 0)
+        even = _matmul(jnp.concatenate([x, x_prev], -1), jnp.concatenate([kernel[1], kernel[3]], 0))
+        odd = _matmul(jnp.concatenate([x_next, x], -1), jnp.concatenate([kernel[0], kernel[2]], 0))
         y = jnp.stack([even, odd], axis=2).reshape(b, 2 * t, self.features)
         return y + bias
 

@@ -185,7 +185,9 @@ def _markdown(summary: dict) -> str:
              f"checkpoint: `{summary.get('checkpoint') or '-'}`, trials: {summary['trials']}, "
              f"protocol: {summary['protocol']}, seconds per trial: {summary['seconds_per_trial']:.2f}"
              + (f", guidance w: {summary['sampling']['guidance_scale']:g}, denoising steps: "
-                f"{summary['sampling']['inference_steps']}" if summary.get("sampling") else ""), ""]
+                f"{summary['sampling']['inference_steps']}" if summary.get("sampling") else "")
+             + (f", weights: {summary['weights_dtype']}" if summary.get("weights_dtype", "float32") != "float32" else ""),
+             ""]
     lines += ["| task | " + " | ".join(f"{i + 1}: {n}" for i, n in enumerate(names)) + " |",
               "|---|" + "---|" * len(names),
               f"| {summary['task_name']} | " + " | ".join(f"{s:.2f}" for s in summary["cumulative_success"]) + " |", ""]
@@ -263,6 +265,7 @@ def evaluate(policy, task: str, trials: int = 20, out=None, *, video: bool = Fal
         "policy_spec": policy.spec.to_json() if hasattr(policy.spec, "to_json") else None,
         "sampling": dataclasses.asdict(policy.sampling) if dataclasses.is_dataclass(getattr(policy, "sampling", None))
         else None,
+        "weights_dtype": getattr(policy, "weights_dtype", "float32"),
         "per_trial": per_trial,
     }
     if endless:
