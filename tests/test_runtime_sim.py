@@ -116,7 +116,8 @@ def test_sim_flag_errors_are_clear(tmp_path):
     cfg.inject_states = (5,)
     res = run(cfg, policy=policy, backend=backend, camera=camera, env=env, log=lambda *a: None)
     assert res.exit_code == 2 and "--inject_states" in res.message
-    for field, value, flag in (("guidance_scale", -0.5, "--guidance_scale"), ("inference_steps", 0, "--inference_steps")):
+    for field, value, flag in (("guidance_scale", -0.5, "--guidance_scale"), ("inference_steps", 0, "--inference_steps"),
+                               ("weights_dtype", "float16", "--weights_dtype")):
         env, backend, policy, camera, cfg = _setup(tmp_path)
         setattr(cfg, field, value)
         res = run(cfg, policy=policy, backend=backend, camera=camera, env=env, log=lambda *a: None)
