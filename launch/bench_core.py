@@ -23,6 +23,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+from sage_jax.models.precision import WEIGHTS_DTYPES  # noqa: E402  (no jax import at module level)
 from sage_jax.training import host_memory  # noqa: E402  (no jax import at module level)
 
 
@@ -194,7 +195,7 @@ def main():
     ap.add_argument("--infer_warmup", type=int, default=3)
     ap.add_argument("--use_state", type=int, default=1)
     ap.add_argument("--guided", type=int, default=1)
-    ap.add_argument("--weights_dtype", choices=["float32", "bfloat16"], default="float32",
+    ap.add_argument("--weights_dtype", choices=WEIGHTS_DTYPES, default="float32",
                     help="the noise predictor's conv weights at inference (Policy.load(weights_dtype=...))")
     ap.add_argument("--out", default="bench_core.json")
     args = ap.parse_args()

@@ -18,11 +18,11 @@ def main(core_path, peer_path):
            "ours_unguided_chunk_ms": ours_unguided,
            "guided_over_peer_unguided": round(ours_guided / peer_chunk, 3),
            "target_guided_over_peer_unguided": 0.5,
-           **({"ours_guided_bfloat16_chunk_ms": core["policy_step"]["guided_bfloat16"]["median_ms"],
-               "guided_bfloat16_over_peer_unguided": round(
-                   core["policy_step"]["guided_bfloat16"]["median_ms"] / peer_chunk, 3)}
-              if "guided_bfloat16" in core["policy_step"] else {}),
            "peer_peak_rss_mb": peer["memory"]["peak_rss_mb"]}
+    if "guided_bfloat16" in core["policy_step"]:
+        ours_bf16 = core["policy_step"]["guided_bfloat16"]["median_ms"]
+        cmp.update(ours_guided_bfloat16_chunk_ms=ours_bf16,
+                   guided_bfloat16_over_peer_unguided=round(ours_bf16 / peer_chunk, 3))
     for bs in (64, 16):
         key = f"bs{bs}"
         if key not in peer["train_step"]:

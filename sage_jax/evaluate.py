@@ -16,6 +16,7 @@ from pathlib import Path
 
 from absl import app, flags
 
+from sage_jax.models.precision import WEIGHTS_DTYPES
 from sage_jax.sim.registry import list_tasks
 
 _CHECKPOINT = flags.DEFINE_string("checkpoint", None, "checkpoint directory (sage_jax.policy.Policy.load)")
@@ -32,7 +33,7 @@ _STEP = flags.DEFINE_integer("step", None, "checkpoint step to evaluate (default
 _GUIDANCE = flags.DEFINE_float("guidance_scale", None, "classifier-free guidance w (default: the checkpoint's; "
                                "0 = the state-conditioned branch alone)")
 _INFER_STEPS = flags.DEFINE_integer("inference_steps", None, "denoising steps per chunk (default: the checkpoint's)")
-_WEIGHTS_DTYPE = flags.DEFINE_enum("weights_dtype", "float32", ["float32", "bfloat16"],
+_WEIGHTS_DTYPE = flags.DEFINE_enum("weights_dtype", "float32", list(WEIGHTS_DTYPES),
                                    "noise predictor conv weights at inference (bfloat16: faster chunks on CPU)")
 
 

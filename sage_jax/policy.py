@@ -31,8 +31,8 @@ class Policy:
     def __init__(self, model: SAGE, params, transform: DataTransform, spec: PolicySpec, sampling: SamplingConfig,
                  schedule: diffusion.Schedule, config: Mapping, *, seed: int = 0, checkpoint_step: int | None = None,
                  weights_dtype: str = "float32"):
-        self.weights_dtype = precision.check_weights_dtype(weights_dtype)
-        params = precision.inference_weights(params, weights_dtype)
+        params = precision.inference_weights(params, weights_dtype)  # checks weights_dtype
+        self.weights_dtype = weights_dtype
         self.model, self.params, self.transform, self.spec = model, params, transform, spec
         self.sampling, self.schedule, self.config = sampling, schedule, dict(config)
         self.checkpoint_step = checkpoint_step

@@ -26,6 +26,8 @@ import sys
 
 from absl import app, flags
 
+from sage_jax.models.precision import WEIGHTS_DTYPES
+
 FLAGS = flags.FLAGS
 flags.DEFINE_string("checkpoint", None, "Checkpoint directory (sage_jax.train); its runtime.json may hold 'safety' limits.")
 flags.DEFINE_enum("robot", "ur5", ["ur5", "sim"], "Robot backend.")
@@ -63,7 +65,7 @@ flags.DEFINE_integer("sim_seed", 0, "Sim scene seed.")
 flags.DEFINE_bool("emulate", False, "ur5: start an emulated UR controller at --robot_ip backed by the sim scene.")
 flags.DEFINE_float("guidance_scale", None, "Classifier-free guidance w (default: the checkpoint's).")
 flags.DEFINE_integer("inference_steps", None, "Denoising steps per chunk (default: the checkpoint's).")
-flags.DEFINE_enum("weights_dtype", "float32", ["float32", "bfloat16"],
+flags.DEFINE_enum("weights_dtype", "float32", list(WEIGHTS_DTYPES),
                   "Noise predictor conv weights at inference (bfloat16: faster action chunks on a CPU).")
 flags.DEFINE_string("summary_json", None, "Write the run summary (exit code, message, timings) to this JSON file.")
 

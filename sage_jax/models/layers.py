@@ -23,7 +23,7 @@ def mish(x):
 
 
 def _matmul(x, kernel):
-    """x @ kernel, in the kernel's dtype when that is narrower than x's (float32 accumulation, float32 out)."""
+    """x @ kernel; a kernel of another dtype than x's (bfloat16) sets the product's (float32 accumulation and out)."""
     if kernel.dtype == x.dtype:
         return x @ kernel
     return jnp.matmul(x.astype(kernel.dtype), kernel, preferred_element_type=jnp.float32)
