@@ -1,4 +1,5 @@
-"""The im2col 1-D convolutions equal XLA's convolutions with PyTorch semantics."""
+"""The im2col 1-D convolutions equal XLA's convolutions with PyTorch semantics; the slice max-pool equals
+XLA's windowed max."""
 
 import jax
 import jax.numpy as jnp
@@ -6,7 +7,9 @@ import numpy as np
 import pytest
 
 from sage_jax.models.layers import Conv1d, ConvTranspose1dX2
-from sage_jax.models.vision import spatial_softmax
+import flax.linen as nn
+
+from sage_jax.models.vision import max_pool, spatial_softmax
 
 
 def reference_conv(x, kernel, bias, stride, pad):
@@ -46,3 +49,25 @@ def test_spatial_softmax_finds_peak():
     kp = np.asarray(spatial_softmax(maps))
     np.testing.assert_allclose(kp[0, 0], [1.0, -1.0], atol=1e-4)  # x right, y top
     np.testing.assert_allclose(kp[0, 1], [0.0, 0.0], atol=1e-4)
+
+
+@pytest.mark.parametrize("size", [(9, 9), (10, 7), (42, 42)])
+def test_max_pool_matches_reduce_window_values_and_gradient_after_relu(size):
+    """The stem's pool (3x3, stride 2, pad 1) and its hand-written gradient: the same values and the same
+    gradient as differentiating flax's reduce_window pool, ties included (after the ReLU, zeros tie)."""
+    h, w = size
+    pre = jax.random.normal(jax.random.PRNGKey(0), (2, h, w, 3))
+    want = nn.max_pool(jax.nn.relu(pre), (3, 3), (2, 2), padding=((1, 1), (1, 1)))
+    got = max_pool(jax.nn.relu(pre), 3, 2, 1)
+    assert got.shape == want.shape == (2, (h - 1) // 2 + 1, (w - 1) // 2 + 1, 3)
+    np.testing.assert_array_equal(got, want)
+    weights = jax.random.normal(jax.random.PRNGKey(1), want.shape)
+    g_want = jax.grad(lambda p: (nn.max_pool(jax.nn.relu(p), (3, 3), (2, 2), padding=((1, 1), (1, 1))) * weights).sum())(pre)
+    g_got = jax.grad(lambda p: (max_pool(jax.nn.relu(p), 3, 2, 1) * weights).sum())(pre)
+    assert float(jnp.abs(g_want).sum()) > 0
+    np.testing.assert_allclose(g_got, g_want, rtol=1e-6, atol=1e-6)
+    # without the ReLU in front: ties of equal values get the whole gradient at the first of them
+    tied = jnp.round(pre * 2) / 2
+    g_want = jax.grad(lambda p: (nn.max_pool(p, (3, 3), (2, 2), padding=((1, 1), (1, 1))) * weights).sum())(tied)
+    g_got = jax.grad(lambda p: (max_pool(p, 3, 2, 1) * weights).sum())(tied)
+    np.testing.assert_allclose(g_got, g_want, rtol=1e-6, atol=1e-6)
