@@ -79,7 +79,16 @@ def gemm_rate(n: int = 2048, iters: int = 10) -> float:
     return 2 * n ** 3 / statistics.median(ts) / 1e9
 
 
-def part_train(config, batch: int, iters: int, warmup: int, use_state: bool) -> dict:
+RECIPES = {
+    # DESIGN §5 as sage_jax.train runs it: AdamW, cosine warm-up, clipping at norm 10, EMA of the weights
+    "full": {},
+    # what the peer benchmark times (shared/bench/peer_lerobot_dp.py: "no grad clipping, no LR scheduler"
+    # and LeRobot keeps no EMA): AdamW alone, as --config.train.grad_clip=0 --config.train.ema=False
+    "peer": {"grad_clip": 0.0, "ema": False},
+}
+
+
+def part_train(config, batch: int, iters: int, warmup: int, use_state: bool, recipe: str = "full") -> dict:
     import jax
     import jax.numpy as jnp
     import numpy as np
@@ -94,10 +103,12 @@ def part_train(config, batch: int, iters: int, warmup: int, use_state: bool) -> 
     s = model.spec
     crop = config.data.crop
     config.train.steps = 1000
+    config.train.update(RECIPES[recipe])
     tx = make_optimizer(config.train)
     # as sage_jax.training.loop does: the whole train state made by one jitted program, then the
     # heap freed by initialisation (and below, by compilation) handed back to the OS
-    state = jax.jit(lambda r: create_train_state(init_params(model, r, {"camera0": (crop, crop, 3)}), tx))(
+    state = jax.jit(lambda r: create_train_state(init_params(model, r, {"camera0": (crop, crop, 3)}), tx,
+                                            ema=bool(config.train.ema)))(
         jax.random.PRNGKey(0))
     counts = param_counts(state.params)
     host_memory.release_freed_memory()
@@ -132,7 +143,7 @@ def part_train(config, batch: int, iters: int, warmup: int, use_state: bool) -> 
         if i >= warmup:
             times.append(time.perf_counter() - t0)
     summary = summarize(times)
-    return {"batch": batch, "use_state": use_state, "compile_s": round(compile_s, 1), **summary,
+    return {"batch": batch, "use_state": use_state, "recipe": recipe, "compile_s": round(compile_s, 1), **summary,
             "samples_per_s": round(batch / (summary["median_ms"] / 1e3), 2), "flops_per_step": flops,
             "achieved_gflops": round(flops / (summary["median_ms"] / 1e3) / 1e9, 1), "params": counts,
             "peak_rss_mb": round(host_memory.peak_rss_mb(), 1),
@@ -194,6 +205,8 @@ def main():
     ap.add_argument("--infer_iters", type=int, default=20)
     ap.add_argument("--infer_warmup", type=int, default=3)
     ap.add_argument("--use_state", type=int, default=1)
+    ap.add_argument("--recipe", choices=sorted(RECIPES), default="full",
+                    help="training recipe of the train part: 'full' (clipping, EMA) or 'peer' (AdamW alone)")
     ap.add_argument("--guided", type=int, default=1)
     ap.add_argument("--weights_dtype", choices=WEIGHTS_DTYPES, default="float32",
                     help="the noise predictor's conv weights at inference (Policy.load(weights_dtype=...))")
@@ -202,7 +215,8 @@ def main():
     if args.part != "all":
         config = load_config(args.config_arg)
         if args.part == "train":
-            res = part_train(config, args.batch, args.train_iters, args.train_warmup, bool(args.use_state))
+            res = part_train(config, args.batch, args.train_iters, args.train_warmup, bool(args.use_state),
+                             args.recipe)
         elif args.part == "infer":
             res = part_infer(config, args.infer_iters, args.infer_warmup, bool(args.guided), args.weights_dtype)
         else:
@@ -226,6 +240,15 @@ def main():
             r["gemm_fraction"] = round(r["achieved_gflops"] / results["gemm"]["gemm_gflops"], 3)
             results["train"][name] = r
             print(json.dumps(r), file=sys.stderr)
+    # Diffusion Policy with the peer's own recipe (AdamW alone), at the peer's largest batch
+    bs = max(int(x) for x in args.batches.split(","))
+    name = f"dp_batch{bs}_peer_recipe"
+    print(f"train step {name} ...", file=sys.stderr)
+    r = run_part(["--part", "train", "--batch", str(bs), "--use_state", "0", "--recipe", "peer",
+                  "--train_iters", str(args.train_iters), "--train_warmup", str(args.train_warmup)] + common)
+    r["gemm_fraction"] = round(r["achieved_gflops"] / results["gemm"]["gemm_gflops"], 3)
+    results["train"][name] = r
+    print(json.dumps(r), file=sys.stderr)
     results["policy_step"] = {}
     for name, guided, weights_dtype in (("guided", 1, "float32"), ("unguided", 0, "float32"),
                                         ("guided_bfloat16", 1, "bfloat16")):

@@ -28,8 +28,7 @@ def main(core_path, peer_path):
         if key not in peer["train_step"]:
             continue
         p = peer["train_step"][key]["median_ms"]
-        for variant in ("dp", "sage"):
-            name = f"{variant}_batch{bs}"
+        for name in (f"dp_batch{bs}", f"sage_batch{bs}", f"dp_batch{bs}_peer_recipe"):
             if name in core["train"]:
                 o = core["train"][name]["median_ms"]
                 cmp[f"train_{name}_ms"] = o

@@ -75,6 +75,7 @@ def default_config() -> ml_collections.ConfigDict:
     c.train.betas = (0.95, 0.999)
     c.train.weight_decay = 1e-6
     c.train.grad_clip = 10.0
+    c.train.ema = True  # keep the EMA of the weights (DESIGN §5); False: act with the trained weights
     c.train.ema_power = 0.75
     c.train.ema_max = 0.9999
     c.train.lambda2 = 1.0

@@ -50,6 +50,35 @@ def test_resume_continues_and_matches_uninterrupted(tmp_path, synthetic_dataset)
     assert out.returncode != 0 and "model.state.hidden_dim" in out.stderr
 
 
+def test_without_ema_the_checkpoint_acts_with_the_trained_weights_and_resumes(tmp_path, synthetic_dataset):
+    """train.ema=False: the train state keeps no EMA copy, the checkpoint's params are the trained weights
+    themselves (with the EMA they differ), a stopped run resumes, and the setting cannot change mid-run."""
+    import jax
+
+    from sage_jax.training.checkpoint import Checkpointer
+    data = f"--config.dataset={synthetic_dataset.root}"
+
+    def saved(workdir):
+        ckpt = Checkpointer(workdir / "checkpoints", read_only=True)
+        return ckpt.restore_as_saved(6, "params"), ckpt.restore_as_saved(6, "train_state")
+
+    def max_difference(a, b):
+        return max(float(np.abs(np.asarray(x) - np.asarray(y)).max()) for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)))
+
+    no_ema = ["--config.train.ema=False", "--config.train.max_steps_this_run=3"]
+    run(TRAIN + ["--workdir", str(tmp_path / "n"), data] + no_ema + SMALL)
+    run(TRAIN + ["--workdir", str(tmp_path / "n"), data] + no_ema + SMALL)
+    assert sorted(losses(tmp_path / "n")) == list(range(1, 7))
+    params, state = saved(tmp_path / "n")
+    assert "ema_params" not in state
+    assert max_difference(params, state["params"]) == 0.0
+    run(TRAIN + ["--workdir", str(tmp_path / "e"), data] + SMALL)
+    params, state = saved(tmp_path / "e")
+    assert max_difference(params, state["ema_params"]) == 0.0 and max_difference(params, state["params"]) > 0.0
+    out = run(TRAIN + ["--workdir", str(tmp_path / "n"), data, "--config.train.steps=9"] + SMALL[1:], check=False)
+    assert out.returncode != 0 and "train.ema" in out.stderr
+
+
 def test_two_host_devices_give_the_same_loss(tmp_path, synthetic_dataset):
     data = f"--config.dataset={synthetic_dataset.root}"
     run(TRAIN + ["--workdir", str(tmp_path / "one"), data] + SMALL)

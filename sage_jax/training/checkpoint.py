@@ -1,7 +1,8 @@
 """Checkpoints (orbax; the only module that imports it).
 
 Each step directory holds three items:
-  params       inference parameters (the EMA weights): all a policy needs to act,
+  params       inference parameters (the EMA weights, or the weights with train.ema=False): all a policy
+               needs to act,
   train_state  step, params, EMA, optimiser state: all training needs to resume,
   assets       JSON: normaliser statistics, resolved config, observation/action spec, stage names.
 """
@@ -41,7 +42,7 @@ class Checkpointer:
 
     def save(self, step: int, state: TrainState, assets: dict) -> None:
         self._manager.save(int(step), args=ocp.args.Composite(
-            params=ocp.args.StandardSave(state.ema_params),
+            params=ocp.args.StandardSave(state.inference_params),
             train_state=ocp.args.StandardSave(state.to_dict()),
             assets=ocp.args.JsonSave(assets),
         ), force=True)
@@ -51,6 +52,12 @@ class Checkpointer:
         restored = self._manager.restore(int(step), args=ocp.args.Composite(
             train_state=ocp.args.StandardRestore(abstract_state.to_dict())))
         return TrainState.from_dict(restored["train_state"])
+
+    def restore_as_saved(self, step: int | None, item: str) -> Any:
+        """One item (``params`` or ``train_state``) as it was written, NumPy arrays without a target: for
+        inspecting a checkpoint."""
+        step = self._resolve(step)
+        return self._manager.restore(step, args=ocp.args.Composite(**{item: ocp.args.StandardRestore()}))[item]
 
     def restore_assets(self, step: int | None = None) -> dict:
         step = self._resolve(step)

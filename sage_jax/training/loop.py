@@ -35,7 +35,8 @@ RESUMABLE_CHANGES = ("train.steps", "train.log_every", "train.checkpoint_every",
                      "diffusion.inference_steps", "diffusion.guidance_scale", "diffusion.sampler")
 
 # Config keys added after runs were made, with the value those runs had (so they still resume).
-ADDED_KEYS = {"data.action_frame": "absolute"}
+ADDED_KEYS = {"data.action_frame": "absolute", "train.ema": True, "train.stage_prev_lag_prob": 0.0,
+              "train.stage_prev_lag_frames": 5}
 
 
 class NonFiniteLossError(RuntimeError):
@@ -129,7 +130,7 @@ def train_and_evaluate(config, workdir) -> dict:
     image_shapes = {c: ((crop, crop, 3) if crop else tuple(dataset.cameras[c])) for c in model_spec.cameras}
 
     def init_state(rng):
-        return create_train_state(init_params(model, rng, image_shapes), tx)
+        return create_train_state(init_params(model, rng, image_shapes), tx, ema=bool(config.train.ema))
 
     rng = jax.random.PRNGKey(int(config.seed))
     init_rng, train_rng = jax.random.split(rng)
@@ -219,7 +220,7 @@ def train_and_evaluate(config, workdir) -> dict:
     result = {"step": step, "workdir": str(workdir), "finished": step >= total}
     if step >= total and val_eps and config.train.eval_episodes:
         from sage_jax.training.offline_eval import evaluate_offline
-        scores = evaluate_offline(model, schedule, state.ema_params, dataset, val_eps[: int(config.train.eval_episodes)],
+        scores = evaluate_offline(model, schedule, state.inference_params, dataset, val_eps[: int(config.train.eval_episodes)],
                                   transform, config)
         result.update(scores)
         if is_chief:

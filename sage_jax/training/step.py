@@ -99,7 +99,8 @@ def make_train_step(model: SAGE, schedule: diffusion.Schedule, tx: optax.Gradien
         (_, metrics), grads = grad_fn(state.params, batch, step_rng, state.step, model=model, schedule=schedule, cfg=cfg)
         updates, opt_state = tx.update(grads, state.opt_state, state.params)
         params = optax.apply_updates(state.params, updates)
-        ema = ema_update(state.ema_params, params, ema_decay(state.step, cfg.ema_power, cfg.ema_max))
+        ema = (None if state.ema_params is None
+               else ema_update(state.ema_params, params, ema_decay(state.step, cfg.ema_power, cfg.ema_max)))
         metrics["grad_norm"] = optax.global_norm(grads)
         if lr_schedule is not None:
             metrics["lr"] = lr_schedule(state.step)
