@@ -1,5 +1,5 @@
-"""The im2col 1-D convolutions equal XLA's convolutions with PyTorch semantics; the slice max-pool equals
-XLA's windowed max."""
+"""The im2col 1-D convolutions equal XLA's convolutions with PyTorch semantics; the 2-D convolution with
+the chunked im2col kernel gradient and the max-pool with its own gradient equal XLA's."""
 
 import jax
 import jax.numpy as jnp
@@ -9,6 +9,7 @@ import pytest
 from sage_jax.models.layers import Conv1d, ConvTranspose1dX2
 import flax.linen as nn
 
+from sage_jax.models import conv2d as conv2d_module
 from sage_jax.models.vision import max_pool, spatial_softmax
 
 
@@ -71,3 +72,44 @@ def test_max_pool_matches_reduce_window_values_and_gradient_after_relu(size):
     g_want = jax.grad(lambda p: (nn.max_pool(p, (3, 3), (2, 2), padding=((1, 1), (1, 1))) * weights).sum())(tied)
     g_got = jax.grad(lambda p: (max_pool(p, 3, 2, 1) * weights).sum())(tied)
     np.testing.assert_allclose(g_got, g_want, rtol=1e-6, atol=1e-6)
+
+
+@pytest.mark.parametrize("size,k,stride,pad,chunk_images", [(12, 3, 1, 1, 2), (13, 3, 2, 1, 2), (16, 7, 2, 3, 3),
+                                                             (12, 3, 1, 1, 8)])
+def test_conv2d_values_and_both_gradients_match_xla(monkeypatch, size, k, stride, pad, chunk_images):
+    """Chunks of `chunk_images` images over a batch of 5: with 2 and 3 the last chunk is padded with zero
+    images; with 8 it is one chunk of the whole batch."""
+    x = jax.random.normal(jax.random.PRNGKey(0), (5, size, size, 3))
+    kernel = jax.random.normal(jax.random.PRNGKey(1), (k, k, 3, 4)) * 0.2
+    per_image = (((size + 2 * pad - k) // stride + 1) ** 2) * k * k * 3 * 4
+    monkeypatch.setattr(conv2d_module, "_PATCH_BYTES", per_image * chunk_images)
+    args = ((stride, stride), ((pad, pad), (pad, pad)))
+    dims = ("NHWC", "HWIO", "NHWC")
+
+    def ours(x, w):
+        return conv2d_module.conv2d(x, w, *args, dimension_numbers=dims)
+
+    def xla(x, w):
+        return jax.lax.conv_general_dilated(x, w, *args, dimension_numbers=dims)
+
+    y = xla(x, kernel)
+    assert y.shape[1] * y.shape[2] >= conv2d_module._MIN_OUTPUT_POSITIONS  # the custom gradient is used
+    np.testing.assert_allclose(ours(x, kernel), y, rtol=1e-5, atol=1e-5)
+    dy = jax.random.normal(jax.random.PRNGKey(2), y.shape)
+    got = jax.vjp(ours, x, kernel)[1](dy)
+    want = jax.vjp(xla, x, kernel)[1](dy)
+    for g, w in zip(got, want):
+        np.testing.assert_allclose(g, w, rtol=1e-4, atol=1e-4)
+
+
+def test_conv2d_in_flax_keeps_the_parameters_and_falls_back_where_it_does_not_apply():
+    import jax.numpy as jnp
+    x = jax.random.normal(jax.random.PRNGKey(0), (2, 9, 9, 3))
+    for kwargs in ({"padding": 1}, {"padding": "SAME"}, {"padding": 1, "kernel_dilation": (2, 2)}):
+        ours, plain = nn.Conv(4, (3, 3), conv_general_dilated=conv2d_module.conv2d, **kwargs), nn.Conv(4, (3, 3), **kwargs)
+        params = plain.init(jax.random.PRNGKey(1), x)
+        assert jax.tree.map(jnp.shape, ours.init(jax.random.PRNGKey(1), x)) == jax.tree.map(jnp.shape, params)
+        np.testing.assert_allclose(ours.apply(params, x), plain.apply(params, x), rtol=1e-5, atol=1e-5)
+        g_ours = jax.grad(lambda p: (ours.apply(p, x) ** 2).sum())(params)
+        g_plain = jax.grad(lambda p: (plain.apply(p, x) ** 2).sum())(params)
+        np.testing.assert_allclose(g_ours["params"]["kernel"], g_plain["params"]["kernel"], rtol=1e-4, atol=1e-4)

@@ -1,6 +1,9 @@
 """Vision encoder Enc_vision (DESIGN §4): ResNet-style conv net with GroupNorm and
 spatial-softmax keypoints, one per camera, applied batched over every frame.
 
+Its 3x3 and stem convolutions are flax's ``nn.Conv`` with `conv2d.conv2d` in place of XLA's convolution
+(the same parameters; a faster kernel gradient on CPU), and the stem's max-pool has its own gradient.
+
 Images enter as float [N, H, W, 3] already normalised to [-1, 1] and cropped.
 """
 
@@ -12,6 +15,8 @@ from typing import Sequence
 import jax
 import jax.numpy as jnp
 import flax.linen as nn
+
+from sage_jax.models.conv2d import conv2d
 
 
 def _groups(channels: int) -> int:
@@ -28,9 +33,10 @@ class BasicBlock(nn.Module):
     @nn.compact
     def __call__(self, x):
         residual = x
-        y = nn.Conv(self.features, (3, 3), (self.stride, self.stride), padding=1, use_bias=False)(x)
+        y = nn.Conv(self.features, (3, 3), (self.stride, self.stride), padding=1, use_bias=False,
+                    conv_general_dilated=conv2d)(x)
         y = nn.relu(nn.GroupNorm(num_groups=_groups(self.features))(y))
-        y = nn.Conv(self.features, (3, 3), padding=1, use_bias=False)(y)
+        y = nn.Conv(self.features, (3, 3), padding=1, use_bias=False, conv_general_dilated=conv2d)(y)
         y = nn.GroupNorm(num_groups=_groups(self.features))(y)
         if residual.shape != y.shape:
             residual = nn.Conv(self.features, (1, 1), (self.stride, self.stride), use_bias=False)(residual)
@@ -119,7 +125,8 @@ class ResNetEncoder(nn.Module):
     @nn.compact
     def __call__(self, images):
         k = self.stem_kernel
-        x = nn.Conv(self.widths[0], (k, k), (self.stem_stride, self.stem_stride), padding=k // 2, use_bias=False)(images)
+        x = nn.Conv(self.widths[0], (k, k), (self.stem_stride, self.stem_stride), padding=k // 2, use_bias=False,
+                    conv_general_dilated=conv2d)(images)
         x = nn.relu(nn.GroupNorm(num_groups=_groups(self.widths[0]))(x))
         if self.stem_pool:
             x = max_pool(x, 3, 2, 1)
