@@ -79,10 +79,18 @@ def test_bfloat16_weights_keep_the_stage_estimate_and_nearly_the_chunk(trained_s
     exact = Policy.load(trained_sage, seed=7)
     fast = Policy.load(trained_sage, seed=7, weights_dtype="bfloat16")
     assert fast.weights_dtype == "bfloat16" and exact.weights_dtype == "float32"
-    unet = jax.tree_util.tree_leaves_with_path(fast.params["noise_predictor"])
-    conv = [v for p, v in unet if v.ndim == 3]
-    assert conv and all(v.dtype == jnp.bfloat16 for v in conv)
-    assert all(v.dtype == jnp.float32 for p, v in unet if v.ndim != 3)  # Dense, GroupNorm, biases
+    unet = [(p[-1].key, v) for p, v in jax.tree_util.tree_leaves_with_path(fast.params["noise_predictor"])]
+    trained = [(p[-1].key, v) for p, v in jax.tree_util.tree_leaves_with_path(exact.params["noise_predictor"])]
+    inference_layout = ("kernel_t", "even_t", "odd_t")
+    conv = [v for k, v in unet if k in inference_layout]
+    # every conv kernel, and only those, in bfloat16, output channels first (ConvTranspose: two halves)
+    count = lambda name, tree: sum(1 for k, _ in tree if k == name)  # noqa: E731
+    n_conv = sum(1 for k, v in trained if k == "kernel" and v.ndim == 3)
+    assert count("kernel_t", unet) + count("even_t", unet) == n_conv and count("even_t", unet) == count("odd_t", unet) > 0
+    assert conv and all(v.dtype == jnp.bfloat16 and v.ndim == 2 for v in conv)
+    assert sum(v.size for v in conv) == sum(v.size for k, v in trained if k == "kernel" and v.ndim == 3)
+    assert not any(k == "kernel" and v.ndim == 3 for k, v in unet)
+    assert all(v.dtype == jnp.float32 for k, v in unet if k not in inference_layout)  # Dense, GroupNorm, biases
     assert all(v.dtype == jnp.float32 for k, sub in fast.params.items() if k != "noise_predictor"
                for v in jax.tree.leaves(sub))
     ep = synthetic_dataset.load_episode(0)

@@ -6,8 +6,9 @@ kernel (the UNet's deepest level at horizon 16) is 60-200x slower than this form
 (see shared/reference/xla_cpu.md); on GPU the form costs the same as a convolution.
 Weights keep PyTorch's semantics (kernel [K, C_in, C_out], zero padding).
 
-A kernel stored in bfloat16 (`sage_jax.models.precision.inference_weights`) makes its matmul run
-in bfloat16 with float32 accumulation; activations, biases and everything else stay float32.
+At inference the kernels may come in bfloat16, output channels first (``kernel_t``, ``even_t``,
+``odd_t``: `sage_jax.models.precision.inference_weights`); their matmuls then run in bfloat16 with
+float32 accumulation, and activations, biases and everything else stay float32.
 """
 
 from __future__ import annotations
@@ -23,10 +24,16 @@ def mish(x):
 
 
 def _matmul(x, kernel):
-    """x @ kernel; a kernel of another dtype than x's (bfloat16) sets the product's (float32 accumulation and out)."""
-    if kernel.dtype == x.dtype:
-        return x @ kernel
-    return jnp.matmul(x.astype(kernel.dtype), kernel, preferred_element_type=jnp.float32)
+    """x @ kernel (kernel [C_in, C_out], the training layout)."""
+    return x @ kernel
+
+
+def _matmul_t(x, kernel_t):
+    """x @ kernel_t.T for an inference kernel [C_out, C_in]: in the kernel's dtype, accumulated and
+    returned in float32."""
+    rows = x.reshape(-1, x.shape[-1]).astype(kernel_t.dtype)  # 2-D, so XLA keeps the kernel's layout
+    out = jax.lax.dot_general(rows, kernel_t, (((1,), (1,)), ((), ())), preferred_element_type=jnp.float32)
+    return out.reshape(x.shape[:-1] + (kernel_t.shape[0],))
 
 
 def _shifted_stack(x, kernel_size: int, pad_left: int, pad_right: int):
@@ -51,13 +58,19 @@ class Conv1d(nn.Module):
         pad = k // 2 if self.padding is None else self.padding
         fan_in = cin * k
         bound = 1.0 / jnp.sqrt(fan_in)
-        kernel = self.param("kernel", _uniform(bound), (k, cin, self.features))
+        inference = self.has_variable("params", "kernel_t")
+        if inference:
+            kernel_t = self.get_variable("params", "kernel_t")
+        else:
+            kernel = self.param("kernel", _uniform(bound), (k, cin, self.features))
         bias = self.param("bias", _uniform(bound), (self.features,))
-        if k == 1 and self.stride == 1:
-            return _matmul(x, kernel[0]) + bias
-        cols = _shifted_stack(x, k, pad, pad)
-        if self.stride > 1:
-            cols = cols[:, ::self.stride]
+        cols = x
+        if k > 1 or self.stride > 1:
+            cols = _shifted_stack(x, k, pad, pad)
+            if self.stride > 1:
+                cols = cols[:, ::self.stride]
+        if inference:
+            return _matmul_t(cols, kernel_t) + bias
         return _matmul(cols, kernel.reshape(k * cin, self.features)) + bias
 
 
@@ -74,13 +87,19 @@ class ConvTranspose1dX2(nn.Module):
     def __call__(self, x):
         b, t, cin = x.shape
         bound = 1.0 / jnp.sqrt(cin * 4)
-        kernel = self.param("kernel", _uniform(bound), (4, cin, self.features))
+        inference = self.has_variable("params", "even_t")
+        if not inference:
+            kernel = self.param("kernel", _uniform(bound), (4, cin, self.features))
         bias = self.param("bias", _uniform(bound), (self.features,))
         zero = jnp.zeros_like(x[:, :1])
         x_prev = jnp.concatenate([zero, x[:, :-1]], axis=1)  # x[j-1]
         x_next = jnp.concatenate([x[:, 1:], zero], axis=1)  # x[j+1]
-        even = _matmul(jnp.concatenate([x, x_prev], -1), jnp.concatenate([kernel[1], kernel[3]], 0))
-        odd = _matmul(jnp.concatenate([x_next, x], -1), jnp.concatenate([kernel[0], kernel[2]], 0))
+        if inference:  # the halves made once at load (precision.transpose_conv_halves)
+            even = _matmul_t(jnp.concatenate([x, x_prev], -1), self.get_variable("params", "even_t"))
+            odd = _matmul_t(jnp.concatenate([x_next, x], -1), self.get_variable("params", "odd_t"))
+        else:
+            even = _matmul(jnp.concatenate([x, x_prev], -1), jnp.concatenate([kernel[1], kernel[3]], 0))
+            odd = _matmul(jnp.concatenate([x_next, x], -1), jnp.concatenate([kernel[0], kernel[2]], 0))
         y = jnp.stack([even, odd], axis=2).reshape(b, 2 * t, self.features)
         return y + bias
 
