@@ -102,6 +102,19 @@ def test_conv2d_values_and_both_gradients_match_xla(monkeypatch, size, k, stride
         np.testing.assert_allclose(g, w, rtol=1e-4, atol=1e-4)
 
 
+def test_conv2d_uses_xla_convolution_off_the_cpu(monkeypatch):
+    x = jax.random.normal(jax.random.PRNGKey(0), (2, 12, 12, 3))
+    kernel = jax.random.normal(jax.random.PRNGKey(1), (3, 3, 3, 4))
+
+    def grad_jaxpr():
+        loss = lambda w: conv2d_module.conv2d(x, w, (1, 1), ((1, 1), (1, 1)), dimension_numbers=("NHWC", "HWIO", "NHWC")).sum()  # noqa: E731
+        return str(jax.make_jaxpr(jax.grad(loss))(kernel))
+
+    assert "scan" in grad_jaxpr()  # the chunked kernel gradient
+    monkeypatch.setattr(conv2d_module, "_on_cpu", lambda: False)
+    assert "scan" not in grad_jaxpr() and "conv_general_dilated" in grad_jaxpr()
+
+
 def test_conv2d_in_flax_keeps_the_parameters_and_falls_back_where_it_does_not_apply():
     import jax.numpy as jnp
     x = jax.random.normal(jax.random.PRNGKey(0), (2, 9, 9, 3))

@@ -13,6 +13,8 @@ the 128 frames of dp_reference at batch 64 (measured here, 2 cores):
     3x3, 11 x 11, 128 -> 128             72 ms   46 ms
     3x3, 3 x 3, 512 -> 512               30 ms   30 ms (XLA's is kept below 6 x 6 outputs)
 
+On a GPU the convolution is XLA's throughout (its kernel gradient there is the vendor library's).
+
 dK = sum over output positions of patch^T dY. The patches of a few images at a time (about 4 MB, so a
 chunk stays in cache) are built from the kernel's shifted views, and a scan over the chunks adds up
 their matmuls; the full patch matrix (133 MB for the stem) is never built.
@@ -31,6 +33,10 @@ _PATCH_BYTES = 4 * 2 ** 20  # patches per chunk
 _MIN_OUTPUT_POSITIONS = 36  # below 6 x 6 outputs XLA's kernel gradient is as fast
 
 
+def _on_cpu() -> bool:
+    return jax.default_backend() == "cpu"
+
+
 def _pairs(padding, n_spatial: int):
     if isinstance(padding, str):
         return None
@@ -40,8 +46,8 @@ def _pairs(padding, n_spatial: int):
 
 def conv2d(inputs, kernel, window_strides, padding, lhs_dilation=None, rhs_dilation=None,
            dimension_numbers=None, feature_group_count: int = 1, precision=None):
-    """``lax.conv_general_dilated`` with the chunked im2col kernel gradient where it applies (4-D NHWC input,
-    explicit padding, no dilation, no groups, at least 6 x 6 outputs); XLA's convolution otherwise."""
+    """``lax.conv_general_dilated`` with the chunked im2col kernel gradient where it applies (on a CPU, 4-D
+    NHWC input, explicit padding, no dilation, no groups, at least 6 x 6 outputs); XLA's otherwise."""
     plain = functools.partial(lax.conv_general_dilated, inputs, kernel, window_strides, padding,
                               lhs_dilation=lhs_dilation, rhs_dilation=rhs_dilation,
                               dimension_numbers=dimension_numbers, feature_group_count=feature_group_count,
@@ -50,7 +56,7 @@ def conv2d(inputs, kernel, window_strides, padding, lhs_dilation=None, rhs_dilat
     undilated = all(d == 1 for d in (lhs_dilation or (1, 1))) and all(d == 1 for d in (rhs_dilation or (1, 1)))
     nhwc = dimension_numbers is None or lax.conv_dimension_numbers(inputs.shape, kernel.shape, dimension_numbers) \
         == lax.conv_dimension_numbers(inputs.shape, kernel.shape, _DIMS)
-    if pads is None or not undilated or feature_group_count != 1 or not nhwc:
+    if pads is None or not undilated or feature_group_count != 1 or not nhwc or not _on_cpu():
         return plain()
     strides = tuple(int(s) for s in window_strides)
     out_h, out_w = _output_size(inputs.shape, kernel.shape, strides, pads)
