@@ -231,24 +231,21 @@ def main():
     print("measuring float32 GEMM rate ...", file=sys.stderr)
     results["gemm"] = run_part(["--part", "gemm"] + common)
     results["train"] = {}
-    for bs in [int(x) for x in args.batches.split(",")]:
+
+    def train_row(name: str, bs: int, use_state: int, recipe: str = "full") -> None:
+        print(f"train step {name} ...", file=sys.stderr)
+        r = run_part(["--part", "train", "--batch", str(bs), "--use_state", str(use_state), "--recipe", recipe,
+                      "--train_iters", str(args.train_iters), "--train_warmup", str(args.train_warmup)] + common)
+        r["gemm_fraction"] = round(r["achieved_gflops"] / results["gemm"]["gemm_gflops"], 3)
+        results["train"][name] = r
+        print(json.dumps(r), file=sys.stderr)
+
+    batches = [int(x) for x in args.batches.split(",")]
+    for bs in batches:
         for use_state in (0, 1):
-            name = f"{'sage' if use_state else 'dp'}_batch{bs}"
-            print(f"train step {name} ...", file=sys.stderr)
-            r = run_part(["--part", "train", "--batch", str(bs), "--use_state", str(use_state),
-                          "--train_iters", str(args.train_iters), "--train_warmup", str(args.train_warmup)] + common)
-            r["gemm_fraction"] = round(r["achieved_gflops"] / results["gemm"]["gemm_gflops"], 3)
-            results["train"][name] = r
-            print(json.dumps(r), file=sys.stderr)
+            train_row(f"{'sage' if use_state else 'dp'}_batch{bs}", bs, use_state)
     # Diffusion Policy with the peer's own recipe (AdamW alone), at the peer's largest batch
-    bs = max(int(x) for x in args.batches.split(","))
-    name = f"dp_batch{bs}_peer_recipe"
-    print(f"train step {name} ...", file=sys.stderr)
-    r = run_part(["--part", "train", "--batch", str(bs), "--use_state", "0", "--recipe", "peer",
-                  "--train_iters", str(args.train_iters), "--train_warmup", str(args.train_warmup)] + common)
-    r["gemm_fraction"] = round(r["achieved_gflops"] / results["gemm"]["gemm_gflops"], 3)
-    results["train"][name] = r
-    print(json.dumps(r), file=sys.stderr)
+    train_row(f"dp_batch{max(batches)}_peer_recipe", max(batches), 0, "peer")
     results["policy_step"] = {}
     for name, guided, weights_dtype in (("guided", 1, "float32"), ("unguided", 0, "float32"),
                                         ("guided_bfloat16", 1, "bfloat16")):

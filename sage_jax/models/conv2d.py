@@ -59,16 +59,22 @@ def conv2d(inputs, kernel, window_strides, padding, lhs_dilation=None, rhs_dilat
     if pads is None or not undilated or feature_group_count != 1 or not nhwc or not _on_cpu():
         return plain()
     strides = tuple(int(s) for s in window_strides)
-    out_h, out_w = _output_size(inputs.shape, kernel.shape, strides, pads)
+    out_h, out_w = output_size(inputs.shape[1:3], kernel.shape[:2], strides, pads)
     if out_h * out_w < _MIN_OUTPUT_POSITIONS:
         return plain()
     return _conv2d(inputs, kernel, strides, pads)
 
 
-def _output_size(x_shape, k_shape, strides, pads):
-    (_, h, w, _), (kh, kw, _, _) = x_shape, k_shape
-    return ((h + pads[0][0] + pads[0][1] - kh) // strides[0] + 1,
-            (w + pads[1][0] + pads[1][1] - kw) // strides[1] + 1)
+def output_size(hw, window_hw, strides, pads):
+    """Output (height, width) of a window of ``window_hw`` slid with ``strides`` over ``hw`` padded by ``pads``."""
+    return tuple((n + lo + hi - k) // s + 1 for n, k, s, (lo, hi) in zip(hw, window_hw, strides, pads))
+
+
+def window_views(xp, window_hw, strides, out_hw):
+    """The window's strided views of a padded [N, H, W, C], row-major: view (i, j) holds input
+    (stride * a + i, stride * b + j) at output (a, b)."""
+    (kh, kw), (sh, sw), (oh, ow) = window_hw, strides, out_hw
+    return [xp[:, i:i + sh * (oh - 1) + 1:sh, j:j + sw * (ow - 1) + 1:sw] for i in range(kh) for j in range(kw)]
 
 
 def _xla_conv(x, kernel, strides, pads):
@@ -86,10 +92,9 @@ def _conv2d_fwd(x, kernel, strides, pads):
 
 def _patches(x, kernel_hw, strides, pads, out_hw):
     """[n, H, W, C] -> [n * out_h * out_w, kh * kw * C], columns in the HWIO kernel's (i, j, c) order."""
-    (kh, kw), (sh, sw), (oh, ow) = kernel_hw, strides, out_hw
     xp = jnp.pad(x, ((0, 0), pads[0], pads[1], (0, 0)))
-    views = [xp[:, i:i + sh * (oh - 1) + 1:sh, j:j + sw * (ow - 1) + 1:sw] for i in range(kh) for j in range(kw)]
-    return jnp.concatenate(views, axis=-1).reshape(-1, kh * kw * x.shape[-1])
+    views = window_views(xp, kernel_hw, strides, out_hw)
+    return jnp.concatenate(views, axis=-1).reshape(-1, kernel_hw[0] * kernel_hw[1] * x.shape[-1])
 
 
 def kernel_gradient(x, dy, kernel_shape, strides, pads):

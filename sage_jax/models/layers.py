@@ -23,11 +23,6 @@ def mish(x):
     return x * jnp.tanh(jax.nn.softplus(x))
 
 
-def _matmul(x, kernel):
-    """x @ kernel (kernel [C_in, C_out], the training layout)."""
-    return x @ kernel
-
-
 def _matmul_t(x, kernel_t):
     """x @ kernel_t.T for an inference kernel [C_out, C_in]: in the kernel's dtype, accumulated and
     returned in float32."""
@@ -71,7 +66,13 @@ class Conv1d(nn.Module):
                 cols = cols[:, ::self.stride]
         if inference:
             return _matmul_t(cols, kernel_t) + bias
-        return _matmul(cols, kernel.reshape(k * cin, self.features)) + bias
+        return cols @ kernel.reshape(k * cin, self.features) + bias
+
+
+def conv_transpose_halves(kernel):
+    """ConvTranspose1dX2's kernel [4, C_in, C_out] as the [2 * C_in, C_out] kernels of its even and odd
+    outputs: even = [x, x_prev] @ [W1; W3], odd = [x_next, x] @ [W0; W2]."""
+    return jnp.concatenate([kernel[1], kernel[3]], 0), jnp.concatenate([kernel[0], kernel[2]], 0)
 
 
 class ConvTranspose1dX2(nn.Module):
@@ -94,12 +95,13 @@ class ConvTranspose1dX2(nn.Module):
         zero = jnp.zeros_like(x[:, :1])
         x_prev = jnp.concatenate([zero, x[:, :-1]], axis=1)  # x[j-1]
         x_next = jnp.concatenate([x[:, 1:], zero], axis=1)  # x[j+1]
-        if inference:  # the halves made once at load (precision.transpose_conv_halves)
+        if inference:  # the halves made once at load (precision.inference_weights)
             even = _matmul_t(jnp.concatenate([x, x_prev], -1), self.get_variable("params", "even_t"))
             odd = _matmul_t(jnp.concatenate([x_next, x], -1), self.get_variable("params", "odd_t"))
         else:
-            even = _matmul(jnp.concatenate([x, x_prev], -1), jnp.concatenate([kernel[1], kernel[3]], 0))
-            odd = _matmul(jnp.concatenate([x_next, x], -1), jnp.concatenate([kernel[0], kernel[2]], 0))
+            w_even, w_odd = conv_transpose_halves(kernel)
+            even = jnp.concatenate([x, x_prev], -1) @ w_even
+            odd = jnp.concatenate([x_next, x], -1) @ w_odd
         y = jnp.stack([even, odd], axis=2).reshape(b, 2 * t, self.features)
         return y + bias
 

@@ -34,6 +34,8 @@ def inference_weights(params, weights_dtype: str = "float32"):
     layout above); float32 returns ``params`` as they are."""
     import jax.numpy as jnp
 
+    from sage_jax.models.layers import conv_transpose_halves
+
     check_weights_dtype(weights_dtype)
     if weights_dtype == "float32" or "noise_predictor" not in params:
         return params
@@ -46,18 +48,10 @@ def inference_weights(params, weights_dtype: str = "float32"):
         rest = {key: v for key, v in module.items() if key != "kernel"}
         if getattr(k, "ndim", 0) == 3:
             if name.startswith("ConvTranspose1dX2"):
-                return {**rest, **transpose_conv_halves(k, dtype)}
+                even, odd = conv_transpose_halves(k)
+                return {**rest, "even_t": even.T.astype(dtype), "odd_t": odd.T.astype(dtype)}
             return {**rest, "kernel_t": k.reshape(-1, k.shape[-1]).T.astype(dtype)}
         return {key: convert(key, v) for key, v in module.items()}
 
     return {**params, "noise_predictor": convert("noise_predictor", params["noise_predictor"])}
 
-
-def transpose_conv_halves(kernel, dtype):
-    """ConvTranspose1dX2's kernel [4, C_in, C_out] as the [C_out, 2 * C_in] halves of its even and odd
-    outputs: even = [x, x_prev] @ [W1; W3], odd = [x_next, x] @ [W0; W2]."""
-    import jax.numpy as jnp
-
-    even = jnp.concatenate([kernel[1], kernel[3]], 0)
-    odd = jnp.concatenate([kernel[0], kernel[2]], 0)
-    return {"even_t": even.T.astype(dtype), "odd_t": odd.T.astype(dtype)}

@@ -16,7 +16,7 @@ import jax
 import jax.numpy as jnp
 import flax.linen as nn
 
-from sage_jax.models.conv2d import conv2d
+from sage_jax.models.conv2d import conv2d, output_size, window_views
 
 
 def _groups(channels: int) -> int:
@@ -44,17 +44,6 @@ class BasicBlock(nn.Module):
         return nn.relu(y + residual)
 
 
-def _window_views(xp, window: int, stride: int, out_h: int, out_w: int):
-    """The window's strided views of a padded [N, H, W, C]: view (i, j) holds input (stride*a + i, stride*b + j)."""
-    return [xp[:, i:i + stride * (out_h - 1) + 1:stride, j:j + stride * (out_w - 1) + 1:stride]
-            for i in range(window) for j in range(window)]
-
-
-def _pool_shape(x, window: int, stride: int, pad: int):
-    _, h, w, _ = x.shape
-    return (h + 2 * pad - window) // stride + 1, (w + 2 * pad - window) // stride + 1
-
-
 @functools.partial(jax.custom_vjp, nondiff_argnums=(1, 2, 3))
 def max_pool(x, window: int = 3, stride: int = 2, pad: int = 1):
     """Max-pool of [N, H, W, C] over ``window`` x ``window`` patches with ``pad`` of -inf on each side
@@ -76,17 +65,16 @@ def _max_pool_fwd(x, window, stride, pad):
 
 def _max_pool_bwd(window, stride, pad, residuals, g):
     x, out = residuals
-    _, h, w, _ = x.shape
-    out_h, out_w = _pool_shape(x, window, stride, pad)
-    xp = jnp.pad(x, ((0, 0), (pad, pad), (pad, pad), (0, 0)), constant_values=-jnp.inf)
+    hw, strides, pads = (window, window), (stride, stride), ((pad, pad), (pad, pad))
+    out_hw = output_size(x.shape[1:3], hw, strides, pads)
+    xp = jnp.pad(x, ((0, 0), *pads, (0, 0)), constant_values=-jnp.inf)
     taken = jnp.zeros(out.shape, bool)
     parts = []
-    for view in _window_views(xp, window, stride, out_h, out_w):
+    for view in window_views(xp, hw, strides, out_hw):
         first = (view == out) & ~taken
         taken = taken | first
         parts.append(jnp.where(first, g, 0.0).astype(g.dtype))
-    pad_views = lambda z: _window_views(  # noqa: E731
-        jnp.pad(z, ((0, 0), (pad, pad), (pad, pad), (0, 0))), window, stride, out_h, out_w)
+    pad_views = lambda z: window_views(jnp.pad(z, ((0, 0), *pads, (0, 0))), hw, strides, out_hw)  # noqa: E731
     _, scatter_back = jax.vjp(pad_views, x)
     return scatter_back(parts)
 
