@@ -23,7 +23,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from sage_jax.models.precision import WEIGHTS_DTYPES  # noqa: E402  (no jax import at module level)
+from sage_jax.models.precision import MATMUL_DTYPES, WEIGHTS_DTYPES  # noqa: E402  (no jax import at module level)
 from sage_jax.training import host_memory  # noqa: E402  (no jax import at module level)
 
 
@@ -51,7 +51,7 @@ def build(config, use_state: bool):
                      num_keypoints=m.vision.num_keypoints, vision_feature_dim=m.vision.feature_dim,
                      state_hidden_dim=m.state.hidden_dim, lambda1=m.state.lambda1,
                      down_dims=tuple(m.unet.down_dims), kernel_size=m.unet.kernel_size,
-                     step_embed_dim=m.unet.step_embed_dim)
+                     step_embed_dim=m.unet.step_embed_dim, matmul_dtype=m.matmul_dtype)
     return SAGE(spec)
 
 
@@ -88,7 +88,8 @@ RECIPES = {
 }
 
 
-def part_train(config, batch: int, iters: int, warmup: int, use_state: bool, recipe: str = "full") -> dict:
+def part_train(config, batch: int, iters: int, warmup: int, use_state: bool, recipe: str = "full",
+               matmul_dtype: str = "float32") -> dict:
     import jax
     import jax.numpy as jnp
     import numpy as np
@@ -99,6 +100,7 @@ def part_train(config, batch: int, iters: int, warmup: int, use_state: bool, rec
     from sage_jax.training.state import create_train_state
     from sage_jax.training.step import make_train_step
 
+    config.model.matmul_dtype = matmul_dtype
     model = build(config, use_state)
     s = model.spec
     crop = config.data.crop
@@ -143,7 +145,8 @@ def part_train(config, batch: int, iters: int, warmup: int, use_state: bool, rec
         if i >= warmup:
             times.append(time.perf_counter() - t0)
     summary = summarize(times)
-    return {"batch": batch, "use_state": use_state, "recipe": recipe, "compile_s": round(compile_s, 1), **summary,
+    return {"batch": batch, "use_state": use_state, "recipe": recipe, "matmul_dtype": matmul_dtype,
+            "compile_s": round(compile_s, 1), **summary,
             "samples_per_s": round(batch / (summary["median_ms"] / 1e3), 2), "flops_per_step": flops,
             "achieved_gflops": round(flops / (summary["median_ms"] / 1e3) / 1e9, 1), "params": counts,
             "peak_rss_mb": round(host_memory.peak_rss_mb(), 1),
@@ -207,6 +210,8 @@ def main():
     ap.add_argument("--use_state", type=int, default=1)
     ap.add_argument("--recipe", choices=sorted(RECIPES), default="full",
                     help="training recipe of the train part: 'full' (clipping, EMA) or 'peer' (AdamW alone)")
+    ap.add_argument("--matmul_dtype", choices=MATMUL_DTYPES, default="float32",
+                    help="the train part's convolution matmuls (model.matmul_dtype)")
     ap.add_argument("--guided", type=int, default=1)
     ap.add_argument("--weights_dtype", choices=WEIGHTS_DTYPES, default="float32",
                     help="the noise predictor's conv weights at inference (Policy.load(weights_dtype=...))")
@@ -216,7 +221,7 @@ def main():
         config = load_config(args.config_arg)
         if args.part == "train":
             res = part_train(config, args.batch, args.train_iters, args.train_warmup, bool(args.use_state),
-                             args.recipe)
+                             args.recipe, args.matmul_dtype)
         elif args.part == "infer":
             res = part_infer(config, args.infer_iters, args.infer_warmup, bool(args.guided), args.weights_dtype)
         else:
@@ -232,10 +237,11 @@ def main():
     results["gemm"] = run_part(["--part", "gemm"] + common)
     results["train"] = {}
 
-    def train_row(name: str, bs: int, use_state: int, recipe: str = "full") -> None:
+    def train_row(name: str, bs: int, use_state: int, recipe: str = "full", matmul_dtype: str = "float32") -> None:
         print(f"train step {name} ...", file=sys.stderr)
         r = run_part(["--part", "train", "--batch", str(bs), "--use_state", str(use_state), "--recipe", recipe,
-                      "--train_iters", str(args.train_iters), "--train_warmup", str(args.train_warmup)] + common)
+                      "--matmul_dtype", matmul_dtype, "--train_iters", str(args.train_iters),
+                      "--train_warmup", str(args.train_warmup)] + common)
         r["gemm_fraction"] = round(r["achieved_gflops"] / results["gemm"]["gemm_gflops"], 3)
         results["train"][name] = r
         print(json.dumps(r), file=sys.stderr)
@@ -246,6 +252,10 @@ def main():
             train_row(f"{'sage' if use_state else 'dp'}_batch{bs}", bs, use_state)
     # Diffusion Policy with the peer's own recipe (AdamW alone), at the peer's largest batch
     train_row(f"dp_batch{max(batches)}_peer_recipe", max(batches), 0, "peer")
+    # mixed precision (model.matmul_dtype="bfloat16"), beside the peer under torch.autocast (bench_core.sh)
+    for bs in batches:
+        train_row(f"sage_batch{bs}_bfloat16", bs, 1, matmul_dtype="bfloat16")
+    train_row(f"dp_batch{max(batches)}_bfloat16", max(batches), 0, matmul_dtype="bfloat16")
     results["policy_step"] = {}
     for name, guided, weights_dtype in (("guided", 1, "float32"), ("unguided", 0, "float32"),
                                         ("guided_bfloat16", 1, "bfloat16")):

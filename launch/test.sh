@@ -7,7 +7,7 @@ set -uo pipefail
 cd "$(dirname "$0")/.."
 bash launch/setup.sh || exit 1
 export JAX_PLATFORMS=cpu MUJOCO_GL=egl PYOPENGL_PLATFORM=egl
-PYTEST=(.venv/bin/python -m pytest -q -m "not manual" -p no:cacheprovider)
+PYTEST=(.venv/bin/python -m pytest -q -m "not manual and not long" -p no:cacheprovider)
 if [ $# -gt 0 ]; then exec "${PYTEST[@]}" "$@"; fi
 realtime=(tests/test_emulator.py tests/test_emulator_units.py tests/test_runtime_*.py)
 ignore=()

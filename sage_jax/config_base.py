@@ -34,6 +34,9 @@ def default_config() -> ml_collections.ConfigDict:
     c.model = ml_collections.ConfigDict()
     c.model.use_state = True  # False = the Diffusion Policy baseline (no stage branch)
     c.model.use_diffusion = True  # False = the state transition network alone (auto-label model)
+    # the convolutions' matmul operands in training and inference: "float32", or "bfloat16" (float32
+    # accumulation, weights and optimizer; sage_jax.models.matmul)
+    c.model.matmul_dtype = "float32"
     c.model.n_obs_steps = 2
     c.model.horizon = 16
     c.model.n_action_steps = 8

@@ -17,6 +17,8 @@ import jax
 import jax.numpy as jnp
 import flax.linen as nn
 
+from sage_jax.models.matmul import shifted_views, tap_matmul
+
 
 def mish(x):
     """Mish activation x * tanh(softplus(x)) (used throughout Diffusion Policy's UNet)."""
@@ -31,13 +33,6 @@ def _matmul_t(x, kernel_t):
     return out.reshape(x.shape[:-1] + (kernel_t.shape[0],))
 
 
-def _shifted_stack(x, kernel_size: int, pad_left: int, pad_right: int):
-    """[B, T, C] -> [B, T + pad_left + pad_right - K + 1, K*C]: the K shifted views side by side."""
-    xp = jnp.pad(x, ((0, 0), (pad_left, pad_right), (0, 0)))
-    out_len = xp.shape[1] - kernel_size + 1
-    return jnp.concatenate([xp[:, k:k + out_len] for k in range(kernel_size)], axis=-1)
-
-
 class Conv1d(nn.Module):
     """1-D convolution over the time axis of [B, T, C], 'same' padding K//2, optional stride."""
 
@@ -45,6 +40,7 @@ class Conv1d(nn.Module):
     kernel_size: int
     stride: int = 1
     padding: int | None = None
+    matmul_dtype: str = "float32"  # training matmuls (sage_jax.models.matmul)
 
     @nn.compact
     def __call__(self, x):
@@ -59,14 +55,13 @@ class Conv1d(nn.Module):
         else:
             kernel = self.param("kernel", _uniform(bound), (k, cin, self.features))
         bias = self.param("bias", _uniform(bound), (self.features,))
-        cols = x
-        if k > 1 or self.stride > 1:
-            cols = _shifted_stack(x, k, pad, pad)
-            if self.stride > 1:
-                cols = cols[:, ::self.stride]
+        offsets = tuple(range(-pad, k - pad))
+        out_len = (x.shape[1] + 2 * pad - k) // self.stride + 1
         if inference:
+            cols = shifted_views(x, offsets, self.stride, out_len) if k > 1 or self.stride > 1 else x
             return _matmul_t(cols, kernel_t) + bias
-        return cols @ kernel.reshape(k * cin, self.features) + bias
+        return tap_matmul(x, kernel.reshape(k * cin, self.features), offsets, self.stride, out_len,
+                          self.matmul_dtype) + bias
 
 
 def conv_transpose_halves(kernel):
@@ -83,6 +78,7 @@ class ConvTranspose1dX2(nn.Module):
     """
 
     features: int
+    matmul_dtype: str = "float32"
 
     @nn.compact
     def __call__(self, x):
@@ -92,16 +88,14 @@ class ConvTranspose1dX2(nn.Module):
         if not inference:
             kernel = self.param("kernel", _uniform(bound), (4, cin, self.features))
         bias = self.param("bias", _uniform(bound), (self.features,))
-        zero = jnp.zeros_like(x[:, :1])
-        x_prev = jnp.concatenate([zero, x[:, :-1]], axis=1)  # x[j-1]
-        x_next = jnp.concatenate([x[:, 1:], zero], axis=1)  # x[j+1]
+        even_taps, odd_taps = (0, -1), (1, 0)  # [x[j], x[j-1]] and [x[j+1], x[j]]
         if inference:  # the halves made once at load (precision.inference_weights)
-            even = _matmul_t(jnp.concatenate([x, x_prev], -1), self.get_variable("params", "even_t"))
-            odd = _matmul_t(jnp.concatenate([x_next, x], -1), self.get_variable("params", "odd_t"))
+            even = _matmul_t(shifted_views(x, even_taps, 1, t), self.get_variable("params", "even_t"))
+            odd = _matmul_t(shifted_views(x, odd_taps, 1, t), self.get_variable("params", "odd_t"))
         else:
             w_even, w_odd = conv_transpose_halves(kernel)
-            even = jnp.concatenate([x, x_prev], -1) @ w_even
-            odd = jnp.concatenate([x_next, x], -1) @ w_odd
+            even = tap_matmul(x, w_even, even_taps, matmul_dtype=self.matmul_dtype)
+            odd = tap_matmul(x, w_odd, odd_taps, matmul_dtype=self.matmul_dtype)
         y = jnp.stack([even, odd], axis=2).reshape(b, 2 * t, self.features)
         return y + bias
 

@@ -21,6 +21,13 @@ Training always keeps float32 weights; this is a load-time choice of the Policy.
 from __future__ import annotations
 
 WEIGHTS_DTYPES = ("float32", "bfloat16")
+MATMUL_DTYPES = ("float32", "bfloat16")  # training: model.matmul_dtype (sage_jax.models.matmul)
+
+
+def check_matmul_dtype(matmul_dtype: str, *, name: str = "model.matmul_dtype") -> str:
+    if matmul_dtype not in MATMUL_DTYPES:
+        raise ValueError(f"{name}={matmul_dtype!r}: expected one of {', '.join(MATMUL_DTYPES)}")
+    return matmul_dtype
 
 
 def check_weights_dtype(weights_dtype: str, *, name: str = "weights_dtype") -> str:

@@ -50,6 +50,8 @@ class ModelSpec:
     kernel_size: int = 5
     n_groups: int = 8
     step_embed_dim: int = 128
+    # precision of the convolutions' matmuls (sage_jax.models.matmul): "float32" or "bfloat16"
+    matmul_dtype: str = "float32"
 
     @property
     def frame_feature_dim(self) -> int:
@@ -67,7 +69,8 @@ class SAGE(nn.Module):
     def setup(self):
         s = self.spec
         make = lambda name: ResNetEncoder(s.vision_widths, s.vision_blocks, s.stem_kernel, s.stem_stride,  # noqa: E731
-                                          s.stem_pool, s.num_keypoints, s.vision_feature_dim, name=name)
+                                          s.stem_pool, s.num_keypoints, s.vision_feature_dim, s.matmul_dtype,
+                                          name=name)
         if s.share_vision:
             shared = make("vision")
             self.vision = {c: shared for c in s.cameras}
@@ -77,7 +80,7 @@ class SAGE(nn.Module):
             self.state_transition = StateTransition(s.num_stages, s.obs_feature_dim, s.state_hidden_dim, s.lambda1)
         if s.use_diffusion:
             self.noise_predictor = ConditionalUnet1D(s.action_dim, s.down_dims, s.kernel_size, s.n_groups,
-                                                     s.step_embed_dim)
+                                                     s.step_embed_dim, s.matmul_dtype)
 
     def encode_frame(self, images: Mapping[str, jax.Array], proprio):
         """Per-frame feature: vision keypoint features of each camera + proprioception. [N, F_frame]."""

@@ -28,10 +28,11 @@ class Conv1dBlock(nn.Module):
     features: int
     kernel_size: int
     n_groups: int = 8
+    matmul_dtype: str = "float32"
 
     @nn.compact
     def __call__(self, x):
-        x = Conv1d(self.features, self.kernel_size)(x)
+        x = Conv1d(self.features, self.kernel_size, matmul_dtype=self.matmul_dtype)(x)
         return mish(nn.GroupNorm(num_groups=self.n_groups)(x))
 
 
@@ -39,15 +40,17 @@ class ConditionalResidualBlock1D(nn.Module):
     features: int
     kernel_size: int
     n_groups: int = 8
+    matmul_dtype: str = "float32"
 
     @nn.compact
     def __call__(self, x, cond):
-        h = Conv1dBlock(self.features, self.kernel_size, self.n_groups)(x)
+        block = lambda: Conv1dBlock(self.features, self.kernel_size, self.n_groups, self.matmul_dtype)  # noqa: E731
+        h = block()(x)
         film = nn.Dense(2 * self.features)(mish(cond))  # FiLM scale and bias, broadcast over T
         scale, bias = jnp.split(film[:, None, :], 2, axis=-1)
         h = scale * h + bias
-        h = Conv1dBlock(self.features, self.kernel_size, self.n_groups)(h)
-        residual = x if x.shape[-1] == self.features else Conv1d(self.features, 1)(x)
+        h = block()(h)
+        residual = x if x.shape[-1] == self.features else Conv1d(self.features, 1, matmul_dtype=self.matmul_dtype)(x)
         return h + residual
 
 
@@ -59,6 +62,7 @@ class ConditionalUnet1D(nn.Module):
     kernel_size: int = 5
     n_groups: int = 8
     step_embed_dim: int = 128
+    matmul_dtype: str = "float32"  # the convolutions' matmuls (sage_jax.models.matmul)
 
     @nn.compact
     def __call__(self, x, timesteps, global_cond):
@@ -66,7 +70,8 @@ class ConditionalUnet1D(nn.Module):
         step = nn.Dense(4 * self.step_embed_dim)(step)
         step = nn.Dense(self.step_embed_dim)(mish(step))
         cond = jnp.concatenate([step, global_cond], axis=-1)
-        block = lambda f: ConditionalResidualBlock1D(f, self.kernel_size, self.n_groups)  # noqa: E731
+        md = self.matmul_dtype
+        block = lambda f: ConditionalResidualBlock1D(f, self.kernel_size, self.n_groups, md)  # noqa: E731
 
         skips = []
         n_levels = len(self.down_dims)
@@ -75,7 +80,7 @@ class ConditionalUnet1D(nn.Module):
             x = block(dim)(x, cond)
             skips.append(x)
             if level < n_levels - 1:
-                x = Conv1d(dim, 3, stride=2, padding=1)(x)
+                x = Conv1d(dim, 3, stride=2, padding=1, matmul_dtype=md)(x)
         for _ in range(2):
             x = block(self.down_dims[-1])(x, cond)
         for level in reversed(range(n_levels - 1)):
@@ -83,6 +88,6 @@ class ConditionalUnet1D(nn.Module):
             x = jnp.concatenate([x, skips[level + 1]], axis=-1)
             x = block(dim_in)(x, cond)
             x = block(dim_in)(x, cond)
-            x = ConvTranspose1dX2(dim_in)(x)
-        x = Conv1dBlock(self.down_dims[0], self.kernel_size, self.n_groups)(x)
-        return Conv1d(self.action_dim, 1)(x)
+            x = ConvTranspose1dX2(dim_in, md)(x)
+        x = Conv1dBlock(self.down_dims[0], self.kernel_size, self.n_groups, md)(x)
+        return Conv1d(self.action_dim, 1, matmul_dtype=md)(x)

@@ -29,14 +29,16 @@ class BasicBlock(nn.Module):
 
     features: int
     stride: int = 1
+    matmul_dtype: str = "float32"
 
     @nn.compact
     def __call__(self, x):
         residual = x
+        conv = functools.partial(conv2d, matmul_dtype=self.matmul_dtype)
         y = nn.Conv(self.features, (3, 3), (self.stride, self.stride), padding=1, use_bias=False,
-                    conv_general_dilated=conv2d)(x)
+                    conv_general_dilated=conv)(x)
         y = nn.relu(nn.GroupNorm(num_groups=_groups(self.features))(y))
-        y = nn.Conv(self.features, (3, 3), padding=1, use_bias=False, conv_general_dilated=conv2d)(y)
+        y = nn.Conv(self.features, (3, 3), padding=1, use_bias=False, conv_general_dilated=conv)(y)
         y = nn.GroupNorm(num_groups=_groups(self.features))(y)
         if residual.shape != y.shape:
             residual = nn.Conv(self.features, (1, 1), (self.stride, self.stride), use_bias=False)(residual)
@@ -109,6 +111,9 @@ class ResNetEncoder(nn.Module):
     stem_pool: bool = True
     num_keypoints: int = 32
     feature_dim: int = 64
+    # the 3x3 convolutions' matmuls (sage_jax.models.matmul). The stem keeps float32: with 3 input
+    # channels its patches are narrow and as bfloat16 matmuls it was slower here (159 vs 65 ms forward).
+    matmul_dtype: str = "float32"
 
     @nn.compact
     def __call__(self, images):
@@ -121,7 +126,7 @@ class ResNetEncoder(nn.Module):
         for stage, (width, n_blocks) in enumerate(zip(self.widths, self.blocks)):
             for b in range(n_blocks):
                 stride = 2 if (b == 0 and stage > 0) else 1
-                x = BasicBlock(width, stride)(x)
+                x = BasicBlock(width, stride, self.matmul_dtype)(x)
         maps = nn.Conv(self.num_keypoints, (1, 1))(x)
         keypoints = spatial_softmax(maps).reshape(images.shape[0], -1)
         return nn.relu(nn.Dense(self.feature_dim)(keypoints))

@@ -10,6 +10,7 @@ import numpy as np
 from sage_jax.data.dataset import Dataset
 from sage_jax.data.transforms import model_dim
 from sage_jax.models import diffusion
+from sage_jax.models.precision import check_matmul_dtype
 from sage_jax.models.sage import ModelSpec
 from sage_jax.policy_api import PolicySpec
 from sage_jax.training.step import LossConfig
@@ -51,6 +52,7 @@ def model_spec_from_config(config, dataset: Dataset) -> ModelSpec:
         kernel_size=int(m.unet.kernel_size),
         n_groups=int(m.unet.n_groups),
         step_embed_dim=int(m.unet.step_embed_dim),
+        matmul_dtype=check_matmul_dtype(str(m.matmul_dtype)),
     )
 
 

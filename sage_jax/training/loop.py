@@ -35,8 +35,8 @@ RESUMABLE_CHANGES = ("train.steps", "train.log_every", "train.checkpoint_every",
                      "diffusion.inference_steps", "diffusion.guidance_scale", "diffusion.sampler")
 
 # Config keys added after runs were made, with the value those runs had (so they still resume).
-ADDED_KEYS = {"data.action_frame": "absolute", "train.ema": True, "train.stage_prev_lag_prob": 0.0,
-              "train.stage_prev_lag_frames": 5}
+ADDED_KEYS = {"data.action_frame": "absolute", "model.matmul_dtype": "float32", "train.ema": True,
+              "train.stage_prev_lag_prob": 0.0, "train.stage_prev_lag_frames": 5}
 
 
 class NonFiniteLossError(RuntimeError):
