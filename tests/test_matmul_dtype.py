@@ -167,6 +167,15 @@ def test_sage_trained_with_bfloat16_matmuls_resolves_the_ambiguity(tmp_path_fact
     assert scores["chunk_error"] < 0.7 * scores["mode_spread"]
 
 
+def test_conv2d_without_dimension_numbers_is_lax_default_layout():
+    """No dimension_numbers means lax's NCHW / OIHW, as for lax.conv_general_dilated itself."""
+    x = jax.random.normal(jax.random.PRNGKey(0), (2, 3, 9, 9))
+    kernel = jax.random.normal(jax.random.PRNGKey(1), (4, 3, 3, 3))
+    want = jax.lax.conv_general_dilated(x, kernel, (1, 1), ((1, 1), (1, 1)))
+    for md in ("float32", "bfloat16"):
+        np.testing.assert_allclose(conv2d(x, kernel, (1, 1), ((1, 1), (1, 1)), matmul_dtype=md), want, rtol=1e-5)
+
+
 def test_an_unknown_matmul_dtype_is_refused_with_the_choices():
     with pytest.raises(ValueError, match=r"model.matmul_dtype='float16'.*float32, bfloat16"):
         check_matmul_dtype("float16")

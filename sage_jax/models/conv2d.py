@@ -64,8 +64,8 @@ def conv2d(inputs, kernel, window_strides, padding, lhs_dilation=None, rhs_dilat
                               precision=precision)
     pads = _pairs(padding, 2) if inputs.ndim == 4 and kernel.ndim == 4 else None
     undilated = all(d == 1 for d in (lhs_dilation or (1, 1))) and all(d == 1 for d in (rhs_dilation or (1, 1)))
-    nhwc = dimension_numbers is None or lax.conv_dimension_numbers(inputs.shape, kernel.shape, dimension_numbers) \
-        == lax.conv_dimension_numbers(inputs.shape, kernel.shape, _DIMS)
+    nhwc = dimension_numbers is not None and lax.conv_dimension_numbers(  # lax's default layout is NCHW
+        inputs.shape, kernel.shape, dimension_numbers) == lax.conv_dimension_numbers(inputs.shape, kernel.shape, _DIMS)
     if pads is None or not undilated or feature_group_count != 1 or not nhwc or not _on_cpu():
         return plain()
     strides = tuple(int(s) for s in window_strides)
