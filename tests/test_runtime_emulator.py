@@ -234,8 +234,12 @@ def test_ur5_fault_connection_drop(rig_factory):
     rig.run(rig.em.drop_connections)
     _check_fault(rig, "connection_lost", 3)
     res = rig.res
-    assert res.stop_sent_at - rig.t_inject <= CONTROL_PERIOD  # detected on the next cycle(s)
-    _note(rig, res.stop_sent_at - rig.t_inject, reached=False)
+    # Detected on the next cycle(s): the servo loop's servoStop, or, when the servo process is blocked
+    # inside ur_rtde's own reconnect (it happens about 1 run in 8), the policy process's receive interface
+    # (nothing can reach the controller then; its watchdog, asserted below, stops the arm).
+    detected = res.stop_sent_at if res.stop_sent_at is not None else res.fault_time
+    assert detected - rig.t_inject <= CONTROL_PERIOD
+    _note(rig, detected - rig.t_inject, reached=False)
     # the controller side: the script's watchdog (setWatchdog) stops the program without packages
     fired = rig.em.events.first(["watchdog_fired", "program_stopped"], since=rig.t_inject)
     assert fired is not None, "the controller never stopped the arm after the drop"

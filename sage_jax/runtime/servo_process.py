@@ -404,6 +404,12 @@ class UR5ProcessBackend:
 
     # -- the RobotBackend methods the policy process uses
     def state(self) -> RobotState:
+        # A dropped network can leave the servo process blocked inside a ur_rtde call (its control
+        # interface reconnecting), so that it reports nothing; this process's own receive interface
+        # sees the loss too, and the policy loop reads the state every step.
+        if not self.r.isConnected():
+            raise RuntimeFault("connection_lost", f"{self.host}: RTDE receive interface lost its connection "
+                                                  "(isConnected() is False)")
         pose = np.asarray(self.r.getActualTCPPose(), np.float64)
         width = float(self.gripper_reader.width()) if self.gripper_reader is not None else 0.0
         return RobotState(pose, width, time.monotonic())
