@@ -114,18 +114,30 @@ def _patches(x, kernel_hw, strides, pads, out_hw):
     return jnp.concatenate(views, axis=-1).reshape(-1, kernel_hw[0] * kernel_hw[1] * x.shape[-1])
 
 
+def _image_chunks(n: int, out_hw, kernel_shape, itemsize: int) -> int:
+    """Images per chunk so that a chunk's patches take about _PATCH_BYTES (they then stay in cache)."""
+    kh, kw, cin, _ = kernel_shape
+    return max(1, min(n, _PATCH_BYTES // max(out_hw[0] * out_hw[1] * kh * kw * cin * itemsize, 1)))
+
+
+def _split(a, chunk: int):
+    """[N, ...] -> [ceil(N / chunk), chunk, ...] with zero images appended (they add nothing to a sum)."""
+    pad_n = -a.shape[0] % chunk
+    if pad_n:
+        a = jnp.pad(a, ((0, pad_n),) + ((0, 0),) * (a.ndim - 1))
+    return a.reshape((-1, chunk) + a.shape[1:])
+
+
+def _merge(a, n: int):
+    return a.reshape((-1,) + a.shape[2:])[:n]
+
+
 def kernel_gradient(x, dy, kernel_shape, strides, pads):
     """dK [kh, kw, C_in, C_out] of the convolution of x [N, H, W, C_in] whose output gradient is dy."""
     kh, kw, cin, cout = kernel_shape
     n, oh, ow, _ = dy.shape
-    per_image = oh * ow * kh * kw * cin * 4
-    chunk = max(1, min(n, _PATCH_BYTES // max(per_image, 1)))
-    pad_n = -n % chunk  # zero images add nothing to the sum
-    if pad_n:
-        x = jnp.pad(x, ((0, pad_n), (0, 0), (0, 0), (0, 0)))
-        dy = jnp.pad(dy, ((0, pad_n), (0, 0), (0, 0), (0, 0)))
-    xs = x.reshape((-1, chunk) + x.shape[1:])
-    dys = dy.reshape((-1, chunk) + dy.shape[1:])
+    chunk = _image_chunks(n, (oh, ow), kernel_shape, 4)
+    xs, dys = _split(x, chunk), _split(dy, chunk)
 
     def add_chunk(total, chunk_xy):
         xc, dyc = chunk_xy
@@ -153,24 +165,6 @@ def _conv2d_mixed(x, kernel, strides, pads, matmul_dtype):
     gradient as the convolution of g with the flipped kernel (stride 1) or patches scattered back
     (stride > 1); the kernel gradient as patches^T(x) g from a channel-first copy of x."""
     return _conv2d_mixed_fwd(x, kernel, strides, pads, matmul_dtype)[0]
-
-
-def _image_chunks(n: int, out_hw, kernel_shape, itemsize: int) -> int:
-    """Images per chunk so that a chunk's patches take about _PATCH_BYTES (they then stay in cache)."""
-    kh, kw, cin, _ = kernel_shape
-    return max(1, min(n, _PATCH_BYTES // max(out_hw[0] * out_hw[1] * kh * kw * cin * itemsize, 1)))
-
-
-def _split(a, chunk: int):
-    """[N, ...] -> [ceil(N / chunk), chunk, ...] with zero images appended (they add nothing to a sum)."""
-    pad_n = -a.shape[0] % chunk
-    if pad_n:
-        a = jnp.pad(a, ((0, pad_n),) + ((0, 0),) * (a.ndim - 1))
-    return a.reshape((-1, chunk) + a.shape[1:])
-
-
-def _merge(a, n: int):
-    return a.reshape((-1,) + a.shape[2:])[:n]
 
 
 def _conv2d_mixed_fwd(x, kernel, strides, pads, matmul_dtype):
@@ -208,7 +202,6 @@ def _conv2d_mixed_bwd(strides, pads, matmul_dtype, residuals, g):
     back = ((kh - 1 - pads[0][0], kh - 1 - pads[0][1]), (kw - 1 - pads[1][0], kw - 1 - pads[1][1]))
     patches_of = functools.partial(_patches, kernel_hw=(kh, kw), strides=strides, pads=pads, out_hw=out_hw)
     chunk = _image_chunks(n, out_hw, kc.shape, xc.dtype.itemsize)
-
     dtype = xc.dtype
 
     def one_chunk(dk, xg):  # the bits of a chunk of inputs and of output gradients (matmul.as_bits)
