@@ -51,7 +51,8 @@ def build(config, use_state: bool):
                      num_keypoints=m.vision.num_keypoints, vision_feature_dim=m.vision.feature_dim,
                      state_hidden_dim=m.state.hidden_dim, lambda1=m.state.lambda1,
                      down_dims=tuple(m.unet.down_dims), kernel_size=m.unet.kernel_size,
-                     step_embed_dim=m.unet.step_embed_dim, matmul_dtype=m.matmul_dtype)
+                     step_embed_dim=m.unet.step_embed_dim, matmul_dtype=m.matmul_dtype,
+                     vision_remat=bool(m.vision.remat))
     return SAGE(spec)
 
 
@@ -89,7 +90,7 @@ RECIPES = {
 
 
 def part_train(config, batch: int, iters: int, warmup: int, use_state: bool, recipe: str = "full",
-               matmul_dtype: str = "float32") -> dict:
+               matmul_dtype: str = "float32", vision_remat: bool | None = None) -> dict:
     import jax
     import jax.numpy as jnp
     import numpy as np
@@ -101,20 +102,19 @@ def part_train(config, batch: int, iters: int, warmup: int, use_state: bool, rec
     from sage_jax.training.step import make_train_step
 
     config.model.matmul_dtype = matmul_dtype
+    if vision_remat is not None:
+        config.model.vision.remat = bool(vision_remat)
     model = build(config, use_state)
     s = model.spec
     crop = config.data.crop
     config.train.steps = 1000
     config.train.update(RECIPES[recipe])
     tx = make_optimizer(config.train)
-    # as sage_jax.training.loop does: the whole train state made by one jitted program, then the
-    # heap freed by initialisation (and below, by compilation) handed back to the OS
-    state = jax.jit(lambda r: create_train_state(init_params(model, r, {"camera0": (crop, crop, 3)}), tx,
-                                            ema=bool(config.train.ema)))(
-        jax.random.PRNGKey(0))
-    counts = param_counts(state.params)
-    host_memory.release_freed_memory()
-    rss_state = host_memory.rss_mb()
+    # as sage_jax.training.loop does: the train step compiled first, the compiler's freed heap handed back
+    # to the OS, then the whole train state made by one jitted program
+    init = lambda r: create_train_state(init_params(model, r, {"camera0": (crop, crop, 3)}), tx,  # noqa: E731
+                                        ema=bool(config.train.ema))
+    abstract_state = jax.eval_shape(init, jax.random.PRNGKey(0))
     rng = np.random.default_rng(0)
     frames = s.n_obs_steps  # window L = 1
     b = {"images": {"camera0": jnp.asarray(rng.integers(0, 255, (batch, frames, 96, 96, 3), dtype=np.uint8))},
@@ -126,7 +126,7 @@ def part_train(config, batch: int, iters: int, warmup: int, use_state: bool, rec
                    donate_argnums=(0,))
     key = jax.random.PRNGKey(1)
     t0 = time.perf_counter()
-    compiled = step.lower(state, b, key).compile()
+    compiled = step.lower(abstract_state, b, key).compile()
     compile_s = time.perf_counter() - t0
     cost = compiled.cost_analysis()
     cost = cost[0] if isinstance(cost, (list, tuple)) else cost
@@ -136,6 +136,10 @@ def part_train(config, batch: int, iters: int, warmup: int, use_state: bool, rec
                "temporaries": round(mem.temp_size_in_bytes / 2 ** 20, 1)} if mem is not None else None)
     peak_compile = host_memory.peak_rss_mb()
     host_memory.release_freed_memory()
+    state = jax.jit(init)(jax.random.PRNGKey(0))
+    counts = param_counts(state.params)
+    host_memory.release_freed_memory()
+    rss_state = host_memory.rss_mb()
     times, rss_steps = [], []
     for i in range(warmup + iters):
         t0 = time.perf_counter()
@@ -146,11 +150,12 @@ def part_train(config, batch: int, iters: int, warmup: int, use_state: bool, rec
             times.append(time.perf_counter() - t0)
     summary = summarize(times)
     return {"batch": batch, "use_state": use_state, "recipe": recipe, "matmul_dtype": matmul_dtype,
+            "vision_remat": bool(config.model.vision.remat),
             "compile_s": round(compile_s, 1), **summary,
             "samples_per_s": round(batch / (summary["median_ms"] / 1e3), 2), "flops_per_step": flops,
             "achieved_gflops": round(flops / (summary["median_ms"] / 1e3) / 1e9, 1), "params": counts,
             "peak_rss_mb": round(host_memory.peak_rss_mb(), 1),
-            "rss_mb": {"train_state": round(rss_state, 1), "peak_through_compile": round(peak_compile, 1),
+            "rss_mb": {"peak_through_compile": round(peak_compile, 1), "with_train_state": round(rss_state, 1),
                        "training_max": round(max(rss_steps), 1)},
             "xla_buffers_mb": xla_mb}
 
@@ -212,6 +217,8 @@ def main():
                     help="training recipe of the train part: 'full' (clipping, EMA) or 'peer' (AdamW alone)")
     ap.add_argument("--matmul_dtype", choices=MATMUL_DTYPES, default="float32",
                     help="the train part's convolution matmuls (model.matmul_dtype)")
+    ap.add_argument("--vision_remat", type=int, default=-1,
+                    help="the train part's model.vision.remat: 0 or 1 (-1: the config's)")
     ap.add_argument("--guided", type=int, default=1)
     ap.add_argument("--weights_dtype", choices=WEIGHTS_DTYPES, default="float32",
                     help="the noise predictor's conv weights at inference (Policy.load(weights_dtype=...))")
@@ -221,7 +228,7 @@ def main():
         config = load_config(args.config_arg)
         if args.part == "train":
             res = part_train(config, args.batch, args.train_iters, args.train_warmup, bool(args.use_state),
-                             args.recipe, args.matmul_dtype)
+                             args.recipe, args.matmul_dtype, None if args.vision_remat < 0 else args.vision_remat)
         elif args.part == "infer":
             res = part_infer(config, args.infer_iters, args.infer_warmup, bool(args.guided), args.weights_dtype)
         else:
@@ -237,10 +244,12 @@ def main():
     results["gemm"] = run_part(["--part", "gemm"] + common)
     results["train"] = {}
 
-    def train_row(name: str, bs: int, use_state: int, recipe: str = "full", matmul_dtype: str = "float32") -> None:
+    def train_row(name: str, bs: int, use_state: int, recipe: str = "full", matmul_dtype: str = "float32",
+                  vision_remat: int = -1) -> None:
         print(f"train step {name} ...", file=sys.stderr)
         r = run_part(["--part", "train", "--batch", str(bs), "--use_state", str(use_state), "--recipe", recipe,
-                      "--matmul_dtype", matmul_dtype, "--train_iters", str(args.train_iters),
+                      "--matmul_dtype", matmul_dtype, "--vision_remat", str(vision_remat),
+                      "--train_iters", str(args.train_iters),
                       "--train_warmup", str(args.train_warmup)] + common)
         r["gemm_fraction"] = round(r["achieved_gflops"] / results["gemm"]["gemm_gflops"], 3)
         results["train"][name] = r
@@ -256,6 +265,10 @@ def main():
     for bs in batches:
         train_row(f"sage_batch{bs}_bfloat16", bs, 1, matmul_dtype="bfloat16")
     train_row(f"dp_batch{max(batches)}_bfloat16", max(batches), 0, matmul_dtype="bfloat16")
+    # the vision encoder's activations recomputed in the backward pass (model.vision.remat)
+    for matmul_dtype in MATMUL_DTYPES:
+        suffix = "" if matmul_dtype == "float32" else f"_{matmul_dtype}"
+        train_row(f"sage_batch{max(batches)}{suffix}_remat", max(batches), 1, matmul_dtype=matmul_dtype, vision_remat=1)
     results["policy_step"] = {}
     for name, guided, weights_dtype in (("guided", 1, "float32"), ("unguided", 0, "float32"),
                                         ("guided_bfloat16", 1, "bfloat16")):

@@ -49,6 +49,10 @@ def default_config() -> ml_collections.ConfigDict:
     c.model.vision.num_keypoints = 32
     c.model.vision.feature_dim = 64
     c.model.vision.share_across_cameras = False
+    # keep only the encoder's convolution outputs for the backward pass and recompute its GroupNorms,
+    # ReLUs and max-pool (sage_jax.models.remat): the same gradients, about a third less training memory
+    # at dp_reference's batch 64, a few per cent more time
+    c.model.vision.remat = False
     c.model.state = ml_collections.ConfigDict()
     c.model.state.hidden_dim = 128
     c.model.state.lambda1 = 0.8

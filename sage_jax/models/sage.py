@@ -18,7 +18,7 @@ import flax.linen as nn
 from sage_jax.models import diffusion
 from sage_jax.models.state_transition import StateTransition
 from sage_jax.models.unet import ConditionalUnet1D
-from sage_jax.models.vision import ResNetEncoder
+from sage_jax.models.vision import ResNetEncoder, encoder_apply
 
 
 @dataclasses.dataclass(frozen=True)
@@ -42,6 +42,8 @@ class ModelSpec:
     num_keypoints: int = 32
     vision_feature_dim: int = 64
     share_vision: bool = False
+    # keep only the convolutions' outputs of the vision encoder for the backward pass (encode_frames)
+    vision_remat: bool = False
     # state transition
     state_hidden_dim: int = 128
     lambda1: float = 0.8
@@ -63,19 +65,26 @@ class ModelSpec:
         return self.n_obs_steps * self.frame_feature_dim
 
 
+def vision_encoder(s: ModelSpec, name: str | None = None) -> ResNetEncoder:
+    return ResNetEncoder(s.vision_widths, s.vision_blocks, s.stem_kernel, s.stem_stride, s.stem_pool,
+                         s.num_keypoints, s.vision_feature_dim, s.matmul_dtype, name=name)
+
+
+def vision_param_key(s: ModelSpec, camera: str) -> str:
+    """Where a camera's encoder parameters are in the SAGE parameter tree."""
+    return "vision" if s.share_vision else f"vision_{camera}"
+
+
 class SAGE(nn.Module):
     spec: ModelSpec
 
     def setup(self):
         s = self.spec
-        make = lambda name: ResNetEncoder(s.vision_widths, s.vision_blocks, s.stem_kernel, s.stem_stride,  # noqa: E731
-                                          s.stem_pool, s.num_keypoints, s.vision_feature_dim, s.matmul_dtype,
-                                          name=name)
         if s.share_vision:
-            shared = make("vision")
+            shared = vision_encoder(s, name=vision_param_key(s, s.cameras[0]))
             self.vision = {c: shared for c in s.cameras}
         else:
-            self.vision = {c: make(f"vision_{c}") for c in s.cameras}
+            self.vision = {c: vision_encoder(s, name=vision_param_key(s, c)) for c in s.cameras}
         if s.use_state:
             self.state_transition = StateTransition(s.num_stages, s.obs_feature_dim, s.state_hidden_dim, s.lambda1)
         if s.use_diffusion:
@@ -120,7 +129,13 @@ def encode_frames(model: SAGE, params, images: Mapping[str, jax.Array], proprio)
     """Vision encoder batched over all frames: images {cam: [B, F, H, W, 3]}, proprio [B, F, P] -> [B, F, F_frame]."""
     b, f = proprio.shape[:2]
     flat_images = {c: v.reshape((b * f,) + v.shape[2:]) for c, v in images.items()}
-    out = model.apply({"params": params}, flat_images, proprio.reshape(b * f, -1), method=SAGE.encode_frame)
+    proprio = proprio.reshape(b * f, -1)
+    if model.spec.vision_remat:
+        feats = [encoder_apply(vision_encoder(model.spec), params[vision_param_key(model.spec, c)], flat_images[c],
+                               remat=True) for c in model.spec.cameras]
+        out = jnp.concatenate(feats + [proprio], axis=-1)
+    else:
+        out = model.apply({"params": params}, flat_images, proprio, method=SAGE.encode_frame)
     return out.reshape(b, f, -1)
 
 

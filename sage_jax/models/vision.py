@@ -15,8 +15,15 @@ from typing import Sequence
 import jax
 import jax.numpy as jnp
 import flax.linen as nn
+from jax.ad_checkpoint import checkpoint_name
 
 from sage_jax.models.conv2d import conv2d, output_size, window_views
+
+
+# The name of every convolution's output (jax.ad_checkpoint.checkpoint_name): with
+# ``model.vision.remat`` the training step keeps only these for the backward pass and recomputes the
+# GroupNorms, ReLUs and max-pool from them (`encoder_apply`, `sage_jax.models.remat`).
+CONV_OUTPUT = "vision_conv_output"
 
 
 def _groups(channels: int) -> int:
@@ -37,12 +44,12 @@ class BasicBlock(nn.Module):
         conv = functools.partial(conv2d, matmul_dtype=self.matmul_dtype)
         y = nn.Conv(self.features, (3, 3), (self.stride, self.stride), padding=1, use_bias=False,
                     conv_general_dilated=conv)(x)
-        y = nn.relu(nn.GroupNorm(num_groups=_groups(self.features))(y))
+        y = nn.relu(nn.GroupNorm(num_groups=_groups(self.features))(checkpoint_name(y, CONV_OUTPUT)))
         y = nn.Conv(self.features, (3, 3), padding=1, use_bias=False, conv_general_dilated=conv)(y)
-        y = nn.GroupNorm(num_groups=_groups(self.features))(y)
+        y = nn.GroupNorm(num_groups=_groups(self.features))(checkpoint_name(y, CONV_OUTPUT))
         if residual.shape != y.shape:
             residual = nn.Conv(self.features, (1, 1), (self.stride, self.stride), use_bias=False)(residual)
-            residual = nn.GroupNorm(num_groups=_groups(self.features))(residual)
+            residual = nn.GroupNorm(num_groups=_groups(self.features))(checkpoint_name(residual, CONV_OUTPUT))
         return nn.relu(y + residual)
 
 
@@ -101,7 +108,8 @@ class ResNetEncoder(nn.Module):
     """ResNet trunk -> 1x1 conv to ``num_keypoints`` maps -> spatial softmax -> Dense(feature_dim).
 
     ``widths``/``blocks`` set depth and width: ResNet18 is widths (64, 128, 256, 512), blocks (2, 2, 2, 2)
-    with a 7x7 stride-2 stem and max-pool.
+    with a 7x7 stride-2 stem and max-pool. The parts (``stem``, ``BasicBlock_<i>``, ``head``) are also
+    applied one by one by `encoder_apply`, which can recompute each part's activations in the backward pass.
     """
 
     widths: Sequence[int] = (64, 128, 256, 512)
@@ -115,18 +123,61 @@ class ResNetEncoder(nn.Module):
     # channels its patches are narrow and as bfloat16 matmuls it was slower here (159 vs 65 ms forward).
     matmul_dtype: str = "float32"
 
-    @nn.compact
-    def __call__(self, images):
+    @property
+    def num_blocks(self) -> int:
+        return sum(self.blocks)
+
+    def setup(self):
+        # attribute names = the parameter names of the earlier compact definition (checkpoints load as before)
         k = self.stem_kernel
-        x = nn.Conv(self.widths[0], (k, k), (self.stem_stride, self.stem_stride), padding=k // 2, use_bias=False,
-                    conv_general_dilated=conv2d)(images)
-        x = nn.relu(nn.GroupNorm(num_groups=_groups(self.widths[0]))(x))
-        if self.stem_pool:
-            x = max_pool(x, 3, 2, 1)
+        self.Conv_0 = nn.Conv(self.widths[0], (k, k), (self.stem_stride, self.stem_stride), padding=k // 2,
+                              use_bias=False, conv_general_dilated=conv2d)
+        self.GroupNorm_0 = nn.GroupNorm(num_groups=_groups(self.widths[0]))
+        i = 0
         for stage, (width, n_blocks) in enumerate(zip(self.widths, self.blocks)):
             for b in range(n_blocks):
                 stride = 2 if (b == 0 and stage > 0) else 1
-                x = BasicBlock(width, stride, self.matmul_dtype)(x)
-        maps = nn.Conv(self.num_keypoints, (1, 1))(x)
-        keypoints = spatial_softmax(maps).reshape(images.shape[0], -1)
-        return nn.relu(nn.Dense(self.feature_dim)(keypoints))
+                setattr(self, f"BasicBlock_{i}", BasicBlock(width, stride, self.matmul_dtype))
+                i += 1
+        self.Conv_1 = nn.Conv(self.num_keypoints, (1, 1))
+        self.Dense_0 = nn.Dense(self.feature_dim)
+
+    def stem(self, images):
+        x = self.Conv_0(images)
+        x = nn.relu(self.GroupNorm_0(checkpoint_name(x, CONV_OUTPUT)))
+        return max_pool(x, 3, 2, 1) if self.stem_pool else x
+
+    def block(self, x, i: int):
+        return getattr(self, f"BasicBlock_{i}")(x)
+
+    def head(self, x):
+        keypoints = spatial_softmax(self.Conv_1(x)).reshape(x.shape[0], -1)
+        return nn.relu(self.Dense_0(keypoints))
+
+    def __call__(self, images):
+        x = self.stem(images)
+        for i in range(self.num_blocks):
+            x = self.block(x, i)
+        return self.head(x)
+
+
+def encoder_apply(encoder: ResNetEncoder, params, images, remat: bool = False):
+    """``encoder.apply({"params": params}, images)`` as a pure function of the parameters, part by part.
+
+    With ``remat`` the stem and each residual block keep only their convolutions' outputs (and their
+    input) for the backward pass and recompute their GroupNorms, ReLUs and max-pool from them when the
+    backward pass reaches them (`sage_jax.models.remat.recompute_after_cotangent`). At dp_reference's
+    batch 64 that is most of the training step's activation memory (DESIGN §8, launch/bench_core.py).
+    """
+    from sage_jax.models.remat import checkpoint_part
+
+    def part(keys, method):
+        def fn(p, x):
+            return encoder.apply({"params": p}, x, method=method)
+        fn = checkpoint_part(fn, CONV_OUTPUT) if remat else fn
+        return lambda x: fn({k: params[k] for k in keys}, x)
+
+    x = part(("Conv_0", "GroupNorm_0"), ResNetEncoder.stem)(images)
+    for i in range(encoder.num_blocks):
+        x = part((f"BasicBlock_{i}",), functools.partial(ResNetEncoder.block, i=i))(x)
+    return part(("Conv_1", "Dense_0"), ResNetEncoder.head)(x)

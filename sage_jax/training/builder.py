@@ -46,6 +46,7 @@ def model_spec_from_config(config, dataset: Dataset) -> ModelSpec:
         num_keypoints=int(m.vision.num_keypoints),
         vision_feature_dim=int(m.vision.feature_dim),
         share_vision=bool(m.vision.share_across_cameras),
+        vision_remat=bool(m.vision.remat),
         state_hidden_dim=int(m.state.hidden_dim),
         lambda1=float(m.state.lambda1),
         down_dims=tuple(int(x) for x in m.unet.down_dims),

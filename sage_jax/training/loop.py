@@ -32,11 +32,11 @@ from sage_jax.training.step import make_train_step
 # Config keys that may change between a run and its resumption (everything else must match).
 RESUMABLE_CHANGES = ("train.steps", "train.log_every", "train.checkpoint_every", "train.keep_checkpoints",
                      "train.max_steps_this_run", "train.tensorboard", "train.prefetch", "train.eval_episodes",
-                     "diffusion.inference_steps", "diffusion.guidance_scale", "diffusion.sampler")
+                     "model.vision.remat", "diffusion.inference_steps", "diffusion.guidance_scale", "diffusion.sampler")
 
 # Config keys added after runs were made, with the value those runs had (so they still resume).
-ADDED_KEYS = {"data.action_frame": "absolute", "model.matmul_dtype": "float32", "train.ema": True,
-              "train.stage_prev_lag_prob": 0.0, "train.stage_prev_lag_frames": 5}
+ADDED_KEYS = {"data.action_frame": "absolute", "model.matmul_dtype": "float32", "model.vision.remat": False,
+              "train.ema": True, "train.stage_prev_lag_prob": 0.0, "train.stage_prev_lag_frames": 5}
 
 
 class NonFiniteLossError(RuntimeError):
@@ -136,14 +136,8 @@ def train_and_evaluate(config, workdir) -> dict:
     init_rng, train_rng = jax.random.split(rng)
     abstract_state = jax.eval_shape(init_state, init_rng)
     state_sharding = jax.tree.map(lambda _: repl, abstract_state)
-    if latest is not None:
-        target = jax.tree.map(lambda a, s: jax.ShapeDtypeStruct(a.shape, a.dtype, sharding=s), abstract_state,
-                              state_sharding)
-        state = ckpt.restore_train_state(latest, target)
-        logging.info("resumed from %s at step %d", ckpt.directory, latest)
-    else:
-        state = jax.jit(init_state, out_shardings=state_sharding)(init_rng)
-    host_memory.release_freed_memory()
+    target = jax.tree.map(lambda a, s: jax.ShapeDtypeStruct(a.shape, a.dtype, sharding=s), abstract_state,
+                          state_sharding)
     n_params = sum(int(np.prod(x.shape)) for x in jax.tree.leaves(abstract_state.params))
     logging.info("model: %s parameters; %d train / %d held-out episodes; %d windows; devices %d x %s",
                  f"{n_params:,}", len(train_eps), len(val_eps), len(sampler), jax.device_count(),
@@ -155,12 +149,32 @@ def train_and_evaluate(config, workdir) -> dict:
                          out_shardings=(state_sharding, repl), donate_argnums=(0,))
 
     total = int(config.train.steps)
-    start = int(jax.device_get(state.step))
+    start = 0 if latest is None else int(latest)
     stop_at = total if not config.train.max_steps_this_run else min(total, start + int(config.train.max_steps_this_run))
-    writer = MetricWriter(workdir, tensorboard=bool(config.train.tensorboard), enabled=is_chief)
-    progress = Progress(start, stop_at)
     shard = (jax.process_index(), jax.process_count())
     prefetch = Prefetcher(sampler, int(config.seed), start, batch_size, shard, depth=int(config.train.prefetch))
+    # Compile the train step before the train state exists: the compiler's working memory (about as much
+    # as the state itself for dp_reference) is then handed back before the state is made, and the
+    # process's peak is that of training.
+    try:
+        first_batch = sharding.put_batch(prefetch.next(start), mesh) if start < stop_at else None
+        if first_batch is not None:
+            train_step = train_step.lower(target, first_batch, train_rng).compile()
+            host_memory.release_freed_memory()
+        if latest is not None:
+            state = ckpt.restore_train_state(latest, target)
+            logging.info("resumed from %s at step %d", ckpt.directory, latest)
+        else:
+            state = jax.jit(init_state, out_shardings=state_sharding)(init_rng)
+        host_memory.release_freed_memory()
+        if int(jax.device_get(state.step)) != start:
+            raise ValueError(f"{ckpt.directory}: checkpoint {latest} holds train state step "
+                             f"{int(jax.device_get(state.step))}; expected {start}")
+    except BaseException:
+        prefetch.close()
+        raise
+    writer = MetricWriter(workdir, tensorboard=bool(config.train.tensorboard), enabled=is_chief)
+    progress = Progress(start, stop_at)
     last_saved = latest
     interrupted = {"flag": False}
 
@@ -179,7 +193,7 @@ def train_and_evaluate(config, workdir) -> dict:
     pending = None
     try:
         while step < stop_at:
-            batch = sharding.put_batch(prefetch.next(step), mesh)
+            batch = first_batch if step == start else sharding.put_batch(prefetch.next(step), mesh)
             state, metrics = train_step(state, batch, train_rng)
             step += 1
             if step == start + 1:  # the compiler's freed heap, back to the OS for the rest of the run
