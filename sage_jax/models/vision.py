@@ -18,6 +18,7 @@ import flax.linen as nn
 from jax.ad_checkpoint import checkpoint_name
 
 from sage_jax.models.conv2d import conv2d, output_size, window_views
+from sage_jax.models.remat import checkpoint_part
 
 
 # The name of every convolution's output (jax.ad_checkpoint.checkpoint_name): with
@@ -169,8 +170,6 @@ def encoder_apply(encoder: ResNetEncoder, params, images, remat: bool = False):
     backward pass reaches them (`sage_jax.models.remat.recompute_after_cotangent`). At dp_reference's
     batch 64 that is most of the training step's activation memory (DESIGN §8, launch/bench_core.py).
     """
-    from sage_jax.models.remat import checkpoint_part
-
     def part(keys, method):
         def fn(p, x):
             return encoder.apply({"params": p}, x, method=method)

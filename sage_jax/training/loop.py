@@ -196,9 +196,6 @@ def train_and_evaluate(config, workdir) -> dict:
             batch = first_batch if step == start else sharding.put_batch(prefetch.next(step), mesh)
             state, metrics = train_step(state, batch, train_rng)
             step += 1
-            if step == start + 1:  # the compiler's freed heap, back to the OS for the rest of the run
-                jax.block_until_ready(metrics)
-                host_memory.release_freed_memory()
             log_now = step % int(config.train.log_every) == 0 or step == stop_at
             ckpt_now = step % int(config.train.checkpoint_every) == 0 or step == stop_at
             if log_now or ckpt_now:
