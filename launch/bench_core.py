@@ -271,7 +271,7 @@ def main():
         train_row(f"sage_batch{max(batches)}{suffix}_remat", max(batches), 1, matmul_dtype=matmul_dtype, vision_remat=1)
     results["policy_step"] = {}
     for name, guided, weights_dtype in (("guided", 1, "float32"), ("unguided", 0, "float32"),
-                                        ("guided_bfloat16", 1, "bfloat16")):
+                                        ("guided_bfloat16", 1, "bfloat16"), ("guided_int8", 1, "int8")):
         print(f"policy_step {name} ...", file=sys.stderr)
         results["policy_step"][name] = run_part(
             ["--part", "infer", "--guided", str(guided), "--weights_dtype", weights_dtype,

@@ -23,10 +23,11 @@ def main(core_path, peer_path, peer_autocast_path=None):
            "guided_over_peer_unguided": round(ours_guided / peer_chunk, 3),
            "target_guided_over_peer_unguided": 0.5,
            "peer_peak_rss_mb": peer["memory"]["peak_rss_mb"]}
-    if "guided_bfloat16" in core["policy_step"]:
-        ours_bf16 = core["policy_step"]["guided_bfloat16"]["median_ms"]
-        cmp.update(ours_guided_bfloat16_chunk_ms=ours_bf16,
-                   guided_bfloat16_over_peer_unguided=round(ours_bf16 / peer_chunk, 3))
+    for weights_dtype in ("bfloat16", "int8"):
+        if f"guided_{weights_dtype}" in core["policy_step"]:
+            ours = core["policy_step"][f"guided_{weights_dtype}"]["median_ms"]
+            cmp[f"ours_guided_{weights_dtype}_chunk_ms"] = ours
+            cmp[f"guided_{weights_dtype}_over_peer_unguided"] = round(ours / peer_chunk, 3)
     for bs in (64, 16):
         key = f"bs{bs}"
         if key not in peer["train_step"]:

@@ -34,7 +34,8 @@ _GUIDANCE = flags.DEFINE_float("guidance_scale", None, "classifier-free guidance
                                "0 = the state-conditioned branch alone)")
 _INFER_STEPS = flags.DEFINE_integer("inference_steps", None, "denoising steps per chunk (default: the checkpoint's)")
 _WEIGHTS_DTYPE = flags.DEFINE_enum("weights_dtype", "float32", list(WEIGHTS_DTYPES),
-                                   "noise predictor conv weights at inference (bfloat16: faster chunks on CPU)")
+                                   "noise predictor conv weights at inference (bfloat16, int8: faster chunks on CPU; "
+                                   "sage_jax.models.precision)")
 
 
 def main(argv) -> None:

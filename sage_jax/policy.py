@@ -50,8 +50,9 @@ class Policy:
     @classmethod
     def load(cls, checkpoint, *, step: int | None = None, guidance_scale: float | None = None,
              inference_steps: int | None = None, seed: int = 0, weights_dtype: str = "float32") -> "Policy":
-        """``weights_dtype="bfloat16"`` stores the noise predictor's conv kernels in bfloat16 (faster chunks on
-        CPU, see `sage_jax.models.precision`); the default keeps the checkpoint's float32 weights."""
+        """``weights_dtype="bfloat16"`` stores the noise predictor's conv kernels in bfloat16, ``"int8"`` its
+        large ones in int8 and the rest in bfloat16 (faster chunks on CPU, see `sage_jax.models.precision`);
+        the default keeps the checkpoint's float32 weights."""
         check_sampling_overrides(guidance_scale, inference_steps)
         precision.check_weights_dtype(weights_dtype)
         ckpt = Checkpointer(find_checkpoint_dir(checkpoint), read_only=True)

@@ -66,7 +66,8 @@ flags.DEFINE_bool("emulate", False, "ur5: start an emulated UR controller at --r
 flags.DEFINE_float("guidance_scale", None, "Classifier-free guidance w (default: the checkpoint's).")
 flags.DEFINE_integer("inference_steps", None, "Denoising steps per chunk (default: the checkpoint's).")
 flags.DEFINE_enum("weights_dtype", "float32", list(WEIGHTS_DTYPES),
-                  "Noise predictor conv weights at inference (bfloat16: faster action chunks on a CPU).")
+                  "Noise predictor conv weights at inference (bfloat16, int8: faster action chunks on a "
+                  "CPU; sage_jax.models.precision).")
 flags.DEFINE_string("summary_json", None, "Write the run summary (exit code, message, timings) to this JSON file.")
 
 

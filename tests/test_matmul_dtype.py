@@ -195,3 +195,69 @@ def test_bfloat16_inference_weights_give_the_float32_unet_output():
     assert {"kernel_t", "even_t", "odd_t"} <= names
     assert all(v.dtype == jnp.bfloat16 for path, v in leaves if str(path[-1].key).endswith("_t"))
     assert _rel(net.apply({"params": stored}, x, t, c), net.apply({"params": params}, x, t, c)) < BF16_REL
+
+
+def _small_unet():
+    net = ConditionalUnet1D(action_dim=3, down_dims=(16, 32, 64), step_embed_dim=8)
+    x = jax.random.normal(jax.random.PRNGKey(1), (2, 8, 3))
+    t, c = jnp.array([3, 40]), jax.random.normal(jax.random.PRNGKey(2), (2, 5))
+    return net, net.init(jax.random.PRNGKey(0), x, t, c)["params"], x, t, c
+
+
+def test_quantize_rows_rounds_each_row_to_its_own_scale():
+    from sage_jax.models.layers import quantize_rows
+    rows = jnp.concatenate([jax.random.normal(jax.random.PRNGKey(0), (3, 50)) * jnp.array([[0.01], [1.0], [300.0]]),
+                            jnp.zeros((1, 50))])
+    q, scale = quantize_rows(rows)
+    assert q.dtype == jnp.int8 and scale.shape == (4, 1)
+    np.testing.assert_allclose(scale[:3, 0], jnp.max(jnp.abs(rows[:3]), 1) / 127, rtol=1e-6)
+    assert float(scale[3, 0]) == 1.0 and not np.any(np.asarray(q[3]))  # an all-zero row stays zero
+    assert np.all(np.abs(np.asarray(q[:3])).max(1) == 127)
+    err = np.abs(np.asarray(q, np.float32) * np.asarray(scale) - np.asarray(rows))
+    assert np.all(err <= np.asarray(scale) / 2 + 1e-7)
+
+
+INT8_REL = 0.1  # weights and activations both on 255 levels of their row's (channel's) largest magnitude; 4.6 % measured
+# for this UNet all int8 (its 16-64 channels average few rounding errors), 1.9 % with its smaller kernels bfloat16
+
+
+def test_int8_inference_weights_give_nearly_the_float32_unet_output():
+    """weights_dtype="int8": the kernels of at least int8_min_size weights are int8 with a float32 scale per
+    output channel, the others bfloat16; the UNet output stays within int8 rounding of float32's."""
+    from sage_jax.models.precision import inference_weights
+    net, params, x, t, c = _small_unet()
+    want = net.apply({"params": params}, x, t, c)
+    for min_size in (0, 2000):
+        stored = inference_weights({"noise_predictor": params}, "int8", int8_min_size=min_size)["noise_predictor"]
+        leaves = {"/".join(str(p.key) for p in path): v for path, v in jax.tree_util.tree_flatten_with_path(stored)[0]}
+        kernels = {k: v for k, v in leaves.items() if k.endswith("_t")}
+        int8 = {k for k, v in kernels.items() if v.dtype == jnp.int8}
+        assert int8 == {k for k, v in kernels.items() if v.size >= min_size}
+        assert all(kernels[k].dtype == jnp.bfloat16 for k in set(kernels) - int8)
+        assert all(leaves[k + "_scale"].shape == (kernels[k].shape[0],) and leaves[k + "_scale"].dtype == jnp.float32
+                   for k in int8)
+        assert not any(k.endswith("_scale") and k[:-6] not in int8 for k in leaves)
+        assert _rel(net.apply({"params": stored}, x, t, c), want) < INT8_REL
+    assert 0 < len(int8) < len(kernels)  # min_size=2000 splits this UNet's kernels between the two dtypes
+    # the default size bound leaves a UNet this small all bfloat16
+    default = inference_weights({"noise_predictor": params}, "int8")["noise_predictor"]
+    assert all(v.dtype != jnp.int8 for v in jax.tree.leaves(default))
+
+
+def test_precomputed_films_give_the_unet_output():
+    """block_films computes every residual block's FiLM vector from the parameters as the UNet does, and
+    the UNet called with them (its step MLP and FiLM layers skipped) gives the same output."""
+    from sage_jax.models.unet import block_films, films_per_step
+    net, params, x, t, c = _small_unet()
+    films = block_films(params, t, c, 8)
+    n_blocks = sum(1 for k in params if k.startswith("ConditionalResidualBlock1D_"))
+    assert len(films) == n_blocks == 12  # 2 per level down, 2 in the middle, 2 per level up
+    np.testing.assert_allclose(net.apply({"params": params}, x, None, None, films),
+                               net.apply({"params": params}, x, t, c), rtol=1e-5, atol=1e-6)
+    # per (step, row): [S, B, 2C], row b of step s is block_films of (ts[s], c[b])
+    ts = jnp.array([90, 40, 0])
+    per_step = films_per_step(params, ts, c, 8)
+    assert [f.shape for f in per_step] == [(3, 2) + f.shape[1:] for f in films]
+    one = block_films(params, jnp.array([40, 40]), c, 8)
+    for f, g in zip(per_step, one):
+        np.testing.assert_allclose(f[1], g, rtol=1e-5, atol=1e-6)

@@ -107,5 +107,42 @@ def test_bfloat16_weights_keep_the_stage_estimate_and_nearly_the_chunk(trained_s
     # the same noise, denoised with bfloat16 matmuls: within a few percent of the position range
     spread = np.ptp(np.asarray(ep.proprio[:, :3]), axis=0).max()
     assert np.abs(bf16.action_chunk[:, :3] - f32.action_chunk[:, :3]).max() < 0.05 * spread
-    with pytest.raises(ValueError, match="weights_dtype='float16': expected one of float32, bfloat16"):
+    with pytest.raises(ValueError, match="weights_dtype='float16': expected one of float32, bfloat16, int8"):
         Policy.load(trained_sage, weights_dtype="float16")
+
+
+def _chunk_after(policy, ep, t=3):
+    policy.reset()
+    for u in range(t):
+        policy.step(obs(ep, u), sample_chunk=False)
+    return policy.step(obs(ep, t), sample_chunk=True)
+
+
+def test_int8_weights_keep_the_stage_estimate_and_nearly_the_chunk(trained_sage, synthetic_dataset, monkeypatch):
+    import jax
+    import jax.numpy as jnp
+    from sage_jax.models import precision
+
+    monkeypatch.setattr(precision, "INT8_MIN_SIZE", 0)  # this UNet's kernels are all below the default bound
+    exact, fast = Policy.load(trained_sage, seed=7), Policy.load(trained_sage, seed=7, weights_dtype="int8")
+    assert fast.weights_dtype == "int8"
+    kernels = [v for p, v in jax.tree_util.tree_leaves_with_path(fast.params["noise_predictor"])
+               if str(p[-1].key).endswith("_t")]
+    assert kernels and all(v.dtype == jnp.int8 for v in kernels)
+    ep = synthetic_dataset.load_episode(0)
+    f32, int8 = _chunk_after(exact, ep), _chunk_after(fast, ep)
+    np.testing.assert_allclose(int8.stage_probs, f32.stage_probs, rtol=0, atol=1e-6)
+    spread = np.ptp(np.asarray(ep.proprio[:, :3]), axis=0).max()
+    assert np.abs(int8.action_chunk[:, :3] - f32.action_chunk[:, :3]).max() < 0.1 * spread
+
+
+def test_films_computed_before_the_denoising_loop_give_the_same_chunk(trained_sage, synthetic_dataset, monkeypatch):
+    """sample_actions computes the UNet's FiLM vectors for all steps at once when they are small; the chunk
+    is the one the step-by-step UNet gives."""
+    from sage_jax.models import sage
+
+    ep = synthetic_dataset.load_episode(0)
+    before = _chunk_after(Policy.load(trained_sage, seed=7), ep)
+    monkeypatch.setattr(sage, "FILM_PRECOMPUTE_MAX_BYTES", 0)
+    per_step = _chunk_after(Policy.load(trained_sage, seed=7), ep)
+    np.testing.assert_allclose(before.action_chunk, per_step.action_chunk, rtol=1e-5, atol=1e-5)

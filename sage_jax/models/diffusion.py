@@ -126,33 +126,50 @@ def ddim_step(schedule: Schedule, x, eps, t, t_prev, clip: bool = True):
     return jnp.sqrt(abar_prev) * x0 + jnp.sqrt(1.0 - abar_prev) * eps
 
 
-EpsFn = Callable[[jax.Array, jax.Array], jax.Array]  # (x [B, T, A], t scalar int) -> ε [B, T, A]
+EpsFn = Callable[..., jax.Array]  # (x [B, T, A], t scalar int[, step_input]) -> ε [B, T, A]
 
 
-def sample_ddim(schedule: Schedule, eps_fn: EpsFn, x_init, num_inference_steps: int, clip: bool = True):
-    """Reverse DDIM chain as a lax.scan from x_T = x_init."""
+def ddpm_timesteps(num_train_timesteps: int) -> np.ndarray:
+    """The ancestral sampler's timesteps, descending: N - 1, ..., 0."""
+    return np.arange(num_train_timesteps - 1, -1, -1, dtype=np.int32)
+
+
+def _eps_call(eps_fn: EpsFn, x, t, step_input):
+    return eps_fn(x, t) if step_input is None else eps_fn(x, t, step_input)
+
+
+def sample_ddim(schedule: Schedule, eps_fn: EpsFn, x_init, num_inference_steps: int, clip: bool = True,
+                step_inputs=None):
+    """Reverse DDIM chain as a lax.scan from x_T = x_init.
+
+    step_inputs: optional pytree with a leading axis over `ddim_timesteps` (precomputed per-step inputs of
+    the denoiser); its slice for each step is passed as ``eps_fn(x, t, step_input)``.
+    """
     ts = ddim_timesteps(schedule.num_train_timesteps, num_inference_steps)
     ratio = schedule.num_train_timesteps // num_inference_steps
     ts = jnp.asarray(ts)
 
-    def body(x, t):
-        eps = eps_fn(x, t)
+    def body(x, step):
+        t, step_input = step
+        eps = _eps_call(eps_fn, x, t, step_input)
         return ddim_step(schedule, x, eps, t, t - ratio, clip), None
 
-    x, _ = jax.lax.scan(body, x_init, ts)
+    x, _ = jax.lax.scan(body, x_init, (ts, step_inputs))
     return x
 
 
-def sample_ddpm(schedule: Schedule, eps_fn: EpsFn, x_init, rng, clip: bool = True):
-    """Ancestral DDPM over all training timesteps as a lax.scan carrying (x, rng)."""
-    ts = jnp.arange(schedule.num_train_timesteps - 1, -1, -1, dtype=jnp.int32)
+def sample_ddpm(schedule: Schedule, eps_fn: EpsFn, x_init, rng, clip: bool = True, step_inputs=None):
+    """Ancestral DDPM over all training timesteps as a lax.scan carrying (x, rng); step_inputs as in
+    `sample_ddim`, over `ddpm_timesteps`."""
+    ts = jnp.asarray(ddpm_timesteps(schedule.num_train_timesteps))
 
-    def body(carry, t):
+    def body(carry, step):
         x, key = carry
+        t, step_input = step
         key, sub = jax.random.split(key)
-        eps = eps_fn(x, t)
+        eps = _eps_call(eps_fn, x, t, step_input)
         x = ddpm_step(schedule, x, eps, t, jax.random.normal(sub, x.shape, x.dtype), clip)
         return (x, key), None
 
-    (x, _), _ = jax.lax.scan(body, (x_init, rng), ts)
+    (x, _), _ = jax.lax.scan(body, (x_init, rng), (ts, step_inputs))
     return x

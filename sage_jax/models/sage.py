@@ -17,7 +17,7 @@ import flax.linen as nn
 
 from sage_jax.models import diffusion
 from sage_jax.models.state_transition import StateTransition
-from sage_jax.models.unet import ConditionalUnet1D
+from sage_jax.models.unet import ConditionalUnet1D, films_per_step
 from sage_jax.models.vision import ResNetEncoder, encoder_apply
 
 
@@ -99,8 +99,8 @@ class SAGE(nn.Module):
     def transition(self, prev_stage_probs, e):
         return self.state_transition(prev_stage_probs, e)
 
-    def epsilon(self, x, timesteps, cond):
-        return self.noise_predictor(x, timesteps, cond)
+    def epsilon(self, x, timesteps, cond, films=None):
+        return self.noise_predictor(x, timesteps, cond, films)
 
     def __call__(self, images, proprio, prev_stage_probs, x, timesteps):
         """Touches every parameter (for init). images {cam: [N, H, W, 3]}, N = B * n_obs_steps."""
@@ -152,9 +152,20 @@ def transition_fn(model: SAGE, params):
     return fn
 
 
-def epsilon(model: SAGE, params, x, timesteps, cond):
-    """The denoiser's raw output: ε, or x̂0 under diffusion.prediction_type="sample" (see diffusion.epsilon_from_output)."""
-    return model.apply({"params": params}, x, timesteps, cond, method=SAGE.epsilon)
+def epsilon(model: SAGE, params, x, timesteps, cond, films=None):
+    """The denoiser's raw output: ε, or x̂0 under diffusion.prediction_type="sample" (see diffusion.epsilon_from_output).
+
+    films: the UNet's FiLM vectors for (timesteps, cond), precomputed (`unet.block_films`); then
+    timesteps and cond are unused.
+    """
+    return model.apply({"params": params}, x, timesteps, cond, films, method=SAGE.epsilon)
+
+
+# The sampler computes the UNet's FiLM vectors for all denoising steps before the loop when they take at
+# most this many bytes (a guided dp_reference chunk at batch 1 with 10 DDIM steps: 1.1 MB; the batched
+# offline evaluation with 100 DDPM steps would need GBs, and at its batch size the FiLM weights' reads
+# are shared by many rows anyway).
+FILM_PRECOMPUTE_MAX_BYTES = 32 << 20
 
 
 def sample_actions(model: SAGE, params, schedule: diffusion.Schedule, cond_state, cond_agnostic, rng, *,
@@ -171,17 +182,25 @@ def sample_actions(model: SAGE, params, schedule: diffusion.Schedule, cond_state
     x_init = jax.random.normal(rng_init, (b, s.horizon, s.action_dim), jnp.float32)
     guided = cond_agnostic is not None and guidance_scale != 0.0
     cond = jnp.concatenate([cond_state, cond_agnostic], 0) if guided else cond_state
+    if sampler == "ddim":
+        ts = diffusion.ddim_timesteps(schedule.num_train_timesteps, num_inference_steps)
+    elif sampler == "ddpm":
+        ts = diffusion.ddpm_timesteps(schedule.num_train_timesteps)
+    else:
+        raise ValueError(f"diffusion.sampler={sampler!r}: expected 'ddim' or 'ddpm'")
+    make_films = lambda p, c: films_per_step(p, ts, c, s.step_embed_dim)  # noqa: E731
+    film_bytes = sum(x.size * x.dtype.itemsize
+                     for x in jax.tree.leaves(jax.eval_shape(make_films, params["noise_predictor"], cond)))
+    films = make_films(params["noise_predictor"], cond) if film_bytes <= FILM_PRECOMPUTE_MAX_BYTES else None
 
-    def eps_fn(x, t):
+    def eps_fn(x, t, step_films=None):
         xb = jnp.concatenate([x, x], 0) if guided else x
-        out = epsilon(model, params, xb, jnp.full((xb.shape[0],), t, jnp.int32), cond)
+        out = epsilon(model, params, xb, jnp.full((xb.shape[0],), t, jnp.int32), cond, step_films)
         eps = diffusion.epsilon_from_output(schedule, prediction_type, xb, out, t)
         if guided:
             return diffusion.guided_epsilon(eps[:b], eps[b:], guidance_scale)
         return eps
 
     if sampler == "ddim":
-        return diffusion.sample_ddim(schedule, eps_fn, x_init, num_inference_steps, clip)
-    if sampler == "ddpm":
-        return diffusion.sample_ddpm(schedule, eps_fn, x_init, rng_chain, clip)
-    raise ValueError(f"diffusion.sampler={sampler!r}: expected 'ddim' or 'ddpm'")
+        return diffusion.sample_ddim(schedule, eps_fn, x_init, num_inference_steps, clip, films)
+    return diffusion.sample_ddpm(schedule, eps_fn, x_init, rng_chain, clip, films)

@@ -68,7 +68,7 @@ class RunConfig:
     switch_interval: float = 0.0005  # sys.setswitchinterval while running (GIL hand-over latency)
     guidance_scale: Optional[float] = None  # CFG w; None = the checkpoint's
     inference_steps: Optional[int] = None  # denoising steps per chunk; None = the checkpoint's
-    weights_dtype: str = "float32"  # noise predictor conv weights at inference ('bfloat16': faster chunks on CPU)
+    weights_dtype: str = "float32"  # noise predictor conv weights at inference ('bfloat16', 'int8': faster chunks on CPU)
 
 
 @dataclasses.dataclass
