@@ -34,13 +34,13 @@ def main(core_path, peer_path, peer_autocast_path=None):
             continue
         p = peer["train_step"][key]["median_ms"]
         for name in (f"dp_batch{bs}", f"sage_batch{bs}", f"dp_batch{bs}_peer_recipe", f"sage_batch{bs}_bfloat16",
-                     f"dp_batch{bs}_bfloat16"):
+                     f"dp_batch{bs}_bfloat16", f"sage_batch{bs}_remat", f"sage_batch{bs}_bfloat16_remat"):
             if name in core["train"]:
                 o = core["train"][name]["median_ms"]
                 cmp[f"train_{name}_ms"] = o
                 cmp[f"train_{name}_samples_per_s_over_peer"] = round(p / o, 3)
                 cmp[f"train_{name}_peak_rss_mb"] = core["train"][name]["peak_rss_mb"]
-                if amp and name.endswith("_bfloat16") and key in amp["train_step"]:
+                if amp and "_bfloat16" in name and key in amp["train_step"]:
                     cmp[f"train_{name}_samples_per_s_over_peer_autocast"] = round(
                         amp["train_step"][key]["median_ms"] / o, 3)
         cmp[f"peer_train_bs{bs}_ms"] = p
