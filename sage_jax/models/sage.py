@@ -162,9 +162,9 @@ def epsilon(model: SAGE, params, x, timesteps, cond, films=None):
 
 
 # The sampler computes the UNet's FiLM vectors for all denoising steps before the loop when they take at
-# most this many bytes (a guided dp_reference chunk at batch 1 with 10 DDIM steps: 1.1 MB; the batched
-# offline evaluation with 100 DDPM steps would need GBs, and at its batch size the FiLM weights' reads
-# are shared by many rows anyway).
+# most this many bytes (a guided dp_reference chunk at batch 1 with 10 DDIM steps: 1.1 MB; 64 guided rows
+# over 100 DDPM steps would need 0.7 GB, and at such batch sizes the FiLM weights' reads are shared by
+# many rows anyway).
 FILM_PRECOMPUTE_MAX_BYTES = 32 << 20
 
 
