@@ -138,15 +138,21 @@ def _eps_call(eps_fn: EpsFn, x, t, step_input):
     return eps_fn(x, t) if step_input is None else eps_fn(x, t, step_input)
 
 
+def _step_inputs(prepare, ts: np.ndarray):
+    return None if prepare is None else prepare(ts)
+
+
 def sample_ddim(schedule: Schedule, eps_fn: EpsFn, x_init, num_inference_steps: int, clip: bool = True,
-                step_inputs=None):
+                prepare=None):
     """Reverse DDIM chain as a lax.scan from x_T = x_init.
 
-    step_inputs: optional pytree with a leading axis over `ddim_timesteps` (precomputed per-step inputs of
-    the denoiser); its slice for each step is passed as ``eps_fn(x, t, step_input)``.
+    prepare: optional ``prepare(timesteps) -> pytree | None``, called once with the chain's timesteps
+    (`ddim_timesteps`, a NumPy array [S]) to precompute per-step inputs of the denoiser with a leading
+    axis S; each step's slice is then passed as ``eps_fn(x, t, step_input)``.
     """
     ts = ddim_timesteps(schedule.num_train_timesteps, num_inference_steps)
     ratio = schedule.num_train_timesteps // num_inference_steps
+    step_inputs = _step_inputs(prepare, ts)
     ts = jnp.asarray(ts)
 
     def body(x, step):
@@ -158,10 +164,12 @@ def sample_ddim(schedule: Schedule, eps_fn: EpsFn, x_init, num_inference_steps: 
     return x
 
 
-def sample_ddpm(schedule: Schedule, eps_fn: EpsFn, x_init, rng, clip: bool = True, step_inputs=None):
-    """Ancestral DDPM over all training timesteps as a lax.scan carrying (x, rng); step_inputs as in
-    `sample_ddim`, over `ddpm_timesteps`."""
-    ts = jnp.asarray(ddpm_timesteps(schedule.num_train_timesteps))
+def sample_ddpm(schedule: Schedule, eps_fn: EpsFn, x_init, rng, clip: bool = True, prepare=None):
+    """Ancestral DDPM over all training timesteps as a lax.scan carrying (x, rng); ``prepare`` as in
+    `sample_ddim`, with `ddpm_timesteps`."""
+    ts = ddpm_timesteps(schedule.num_train_timesteps)
+    step_inputs = _step_inputs(prepare, ts)
+    ts = jnp.asarray(ts)
 
     def body(carry, step):
         x, key = carry

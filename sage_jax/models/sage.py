@@ -182,16 +182,13 @@ def sample_actions(model: SAGE, params, schedule: diffusion.Schedule, cond_state
     x_init = jax.random.normal(rng_init, (b, s.horizon, s.action_dim), jnp.float32)
     guided = cond_agnostic is not None and guidance_scale != 0.0
     cond = jnp.concatenate([cond_state, cond_agnostic], 0) if guided else cond_state
-    if sampler == "ddim":
-        ts = diffusion.ddim_timesteps(schedule.num_train_timesteps, num_inference_steps)
-    elif sampler == "ddpm":
-        ts = diffusion.ddpm_timesteps(schedule.num_train_timesteps)
-    else:
-        raise ValueError(f"diffusion.sampler={sampler!r}: expected 'ddim' or 'ddpm'")
-    make_films = lambda p, c: films_per_step(p, ts, c, s.step_embed_dim)  # noqa: E731
-    film_bytes = sum(x.size * x.dtype.itemsize
-                     for x in jax.tree.leaves(jax.eval_shape(make_films, params["noise_predictor"], cond)))
-    films = make_films(params["noise_predictor"], cond) if film_bytes <= FILM_PRECOMPUTE_MAX_BYTES else None
+
+    def prepare_films(ts):
+        """The FiLM vectors of every step, when they are small enough (None: the UNet computes them)."""
+        make = lambda p, c: films_per_step(p, ts, c, s.step_embed_dim)  # noqa: E731
+        shapes = jax.eval_shape(make, params["noise_predictor"], cond)
+        size = sum(x.size * x.dtype.itemsize for x in jax.tree.leaves(shapes))
+        return make(params["noise_predictor"], cond) if size <= FILM_PRECOMPUTE_MAX_BYTES else None
 
     def eps_fn(x, t, step_films=None):
         xb = jnp.concatenate([x, x], 0) if guided else x
@@ -202,5 +199,7 @@ def sample_actions(model: SAGE, params, schedule: diffusion.Schedule, cond_state
         return eps
 
     if sampler == "ddim":
-        return diffusion.sample_ddim(schedule, eps_fn, x_init, num_inference_steps, clip, films)
-    return diffusion.sample_ddpm(schedule, eps_fn, x_init, rng_chain, clip, films)
+        return diffusion.sample_ddim(schedule, eps_fn, x_init, num_inference_steps, clip, prepare_films)
+    if sampler == "ddpm":
+        return diffusion.sample_ddpm(schedule, eps_fn, x_init, rng_chain, clip, prepare_films)
+    raise ValueError(f"diffusion.sampler={sampler!r}: expected 'ddim' or 'ddpm'")
