@@ -17,6 +17,8 @@ IMAGE_SIZE=${IMAGE_SIZE:-64}
 EPISODES=${EPISODES:-150}
 TRIALS=${TRIALS:-20}
 TASKS=${TASKS:-"push_buttons sort_blocks wipe_dish"}
+# DART-style disturbances of the expert's executed TCP targets, in metres (sage_jax.collect --perturb; 0 = none)
+PERTURB=${PERTURB:-0}
 mkdir -p "$OUT"
 say() { echo "[paper_table $(date +%H:%M:%S)] $*"; }
 # evaluate LABEL DEST ARGS...: sage_jax.evaluate ARGS --out DEST, unless DEST already holds results
@@ -30,7 +32,8 @@ evaluate() {
 for task in $TASKS; do
   data="$OUT/data/$task"
   say "$task: dataset ($EPISODES episodes) -> $data"
-  $PY -m sage_jax.collect --task "$task" --episodes "$EPISODES" --image_size "$IMAGE_SIZE" --out "$data"
+  $PY -m sage_jax.collect --task "$task" --episodes "$EPISODES" --image_size "$IMAGE_SIZE" \
+    --perturb "$PERTURB" --out "$data"
   for method in sage dp; do
     run="$OUT/runs/${task}_$method"
     flag=$([ "$method" = dp ] && echo "--config.model.use_state=False" || echo "")

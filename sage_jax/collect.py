@@ -23,6 +23,9 @@ _IMAGE_SIZE = flags.DEFINE_integer("image_size", 96, "wrist camera resolution (s
 _BOUNDARY = flags.DEFINE_enum("boundary", "post_placement", ["post_placement", "pre_grasp"],
                               "stage-boundary definition of the labels (pre_grasp: sort_blocks only)")
 _SEED = flags.DEFINE_integer("seed", 0, "base seed; episode i's seed depends only on (seed, i)")
+_PERTURB = flags.DEFINE_float("perturb", 0.0, "scale in metres of the TCP disturbances added to the executed "
+                              "actions, recorded actions staying the expert's (DART-style; sage_jax.sim.perturb); "
+                              "0 = clean demonstrations")
 
 
 def main(argv) -> None:
@@ -33,7 +36,8 @@ def main(argv) -> None:
         raise app.UsageError("flag --out: give the dataset directory")
     try:
         summary = collect(_TASK.value, _EPISODES.value, _OUT.value, workers=_WORKERS.value,
-                          image_size=_IMAGE_SIZE.value, boundary=_BOUNDARY.value, seed=_SEED.value)
+                          image_size=_IMAGE_SIZE.value, boundary=_BOUNDARY.value, seed=_SEED.value,
+                          perturb=_PERTURB.value)
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         sys.exit(2)

@@ -31,11 +31,12 @@ def episode_seed(seed: int, index: int, attempt: int = 0) -> int:
     return int(np.random.SeedSequence([int(seed), int(index), int(attempt)]).generate_state(1)[0] & 0x7FFFFFFF)
 
 
-def _init_worker(task: str, variant: str | None, image_size: int, boundary: str) -> None:
+def _init_worker(task: str, variant: str | None, image_size: int, boundary: str, perturb: float = 0.0) -> None:
     from sage_jax.sim import make_env
 
     _WORKER["env"] = make_env(task, variant, image_size=image_size)
     _WORKER["boundary"] = boundary
+    _WORKER["perturb"] = float(perturb)
 
 
 def _run_episode(args: tuple[int, int]) -> dict:
@@ -46,7 +47,8 @@ def _run_episode(args: tuple[int, int]) -> dict:
     env = _WORKER["env"]
     for attempt in range(MAX_ATTEMPTS):
         s = episode_seed(seed, index, attempt)
-        ep = expert_episode(env, make_expert(env, seed=s, boundary=_WORKER["boundary"]), s)
+        ep = expert_episode(env, make_expert(env, seed=s, boundary=_WORKER["boundary"]), s,
+                            perturb=_WORKER["perturb"])
         if ep["info"]["success"]:
             break
     ep["info"].update(index=int(index), attempt=attempt)
@@ -59,10 +61,11 @@ def _format_eta(seconds: float) -> str:
 
 
 def _open_or_create(out: Path, task: str, variant, image_size: int, boundary: str, seed: int, env_spec,
-                    task_version: int = 1) -> Dataset:
-    # flag settings a dataset must share with this call; the task version is checked apart, since a dataset
-    # that records none is version 1
-    settings = {"variant": variant, "boundary": boundary, "seed": int(seed), "image_size": int(image_size)}
+                    task_version: int = 1, perturb: float = 0.0) -> Dataset:
+    # flag settings a dataset must share with this call (a dataset that records no perturb was collected
+    # without); the task version is checked apart, since a dataset that records none is version 1
+    settings = {"variant": variant, "boundary": boundary, "seed": int(seed), "image_size": int(image_size),
+                "perturb": float(perturb)}
     wanted = {**settings, "task_version": int(task_version)}
     if (out / "manifest.json").exists():
         ds = Dataset.open(out)
@@ -76,7 +79,7 @@ def _open_or_create(out: Path, task: str, variant, image_size: int, boundary: st
                              f"code makes version {wanted['task_version']} (its scene or expert changed); choose "
                              f"another --out")
         for key, value in settings.items():
-            if meta.get(key, value) != value:
+            if meta.get(key, 0.0 if key == "perturb" else value) != value:
                 raise ValueError(f"{out}: dataset was collected with {key}={meta.get(key)!r}, not {value!r} "
                                  f"(flag --{key if key != 'variant' else 'task'}); choose another --out to change it")
         return ds
@@ -89,9 +92,12 @@ def _open_or_create(out: Path, task: str, variant, image_size: int, boundary: st
 
 
 def collect(task: str, episodes: int, out, workers: int = 2, image_size: int = 96,
-            boundary: str = "post_placement", seed: int = 0,
+            boundary: str = "post_placement", seed: int = 0, perturb: float = 0.0,
             log: Callable[[str], None] | None = None) -> dict:
     """Collect (or continue collecting) ``episodes`` expert episodes of ``task[:variant]`` into ``out``.
+
+    perturb: scale in metres of the disturbances of the executed TCP targets (`sage_jax.sim.perturb`);
+    the recorded actions stay the expert's. 0 = clean demonstrations.
 
     Returns a summary: episodes written now, frames, seconds, frames/s, total episodes.
     """
@@ -102,7 +108,10 @@ def collect(task: str, episodes: int, out, workers: int = 2, image_size: int = 9
     out = Path(out)
     probe = make_env(name, variant, image_size=image_size)
     make_expert(probe, boundary=boundary)  # validates the boundary for this task before any work
-    ds = _open_or_create(out, name, variant, image_size, boundary, seed, probe.spec, probe.task.version)
+    if perturb < 0:
+        raise ValueError(f"perturb={perturb}: expected a disturbance scale >= 0 metres (0 = none)")
+    ds = _open_or_create(out, name, variant, image_size, boundary, seed, probe.spec, probe.task.version,
+                         perturb)
     probe.close()
     start = len(ds)
     todo = [(seed, i) for i in range(start, int(episodes))]
@@ -127,13 +136,14 @@ def collect(task: str, episodes: int, out, workers: int = 2, image_size: int = 9
             f"ETA {_format_eta(eta)}" + (f", {failures} expert failure(s)" if failures else ""))
 
     if workers <= 1:
-        _init_worker(name, variant, image_size, boundary)
+        _init_worker(name, variant, image_size, boundary, perturb)
         for n, args in enumerate(todo, 1):
             write(n, _run_episode(args))
         _WORKER.clear()
     else:
         ctx = mp.get_context("spawn")
-        with ctx.Pool(int(workers), initializer=_init_worker, initargs=(name, variant, image_size, boundary)) as pool:
+        with ctx.Pool(int(workers), initializer=_init_worker,
+                      initargs=(name, variant, image_size, boundary, perturb)) as pool:
             for n, ep in enumerate(pool.imap(_run_episode, todo), 1):
                 write(n, ep)
     seconds = time.time() - t0

@@ -4,17 +4,24 @@ from __future__ import annotations
 
 import numpy as np
 
+from sage_jax.sim.perturb import ActionPerturbation
 
-def expert_episode(env, expert, seed: int, max_steps: int | None = None, scene_seed: int | None = None) -> dict:
+
+def expert_episode(env, expert, seed: int, max_steps: int | None = None, scene_seed: int | None = None,
+                   perturb: float = 0.0) -> dict:
     """Frames, proprio, actions and per-frame stage labels of one expert episode.
 
     Frame t holds the observation at time t, the action the expert took from it, and the
     stage the robot was working on at that observation (under the expert's boundary).
     The scene is drawn from ``scene_seed`` if given (one fixed scene, experts varying), else ``seed``.
+    perturb: scale in metres of the TCP disturbances added to the executed actions (`perturb.py`);
+    the recorded actions stay the expert's. 0 = none.
     """
     obs = env.reset(seed=seed if scene_seed is None else scene_seed)
     max_steps = max_steps or env.task.max_steps
+    disturb = ActionPerturbation(perturb, seed)
     rgb, proprio, action, stage = [], [], [], []
+    disturbed = 0
     res = None
     for _ in range(max_steps):
         a = expert.act(obs)
@@ -22,7 +29,9 @@ def expert_episode(env, expert, seed: int, max_steps: int | None = None, scene_s
         proprio.append(obs["proprio"])
         action.append(a)
         stage.append(env.status()[0])
-        res = env.step(a)
+        executed = disturb.apply(a)
+        disturbed += bool(np.any(executed[:3] != a[:3]))
+        res = env.step(executed)
         obs = res.obs
         if res.done:
             break
@@ -36,5 +45,6 @@ def expert_episode(env, expert, seed: int, max_steps: int | None = None, scene_s
         "info": {"seed": int(seed), "success": success, "stages_completed": int(completed),
                  "failed": bool(failed), "steps": len(action), "task": env.spec.task,
                  "variant": env.task.variant, "boundary": expert.boundary,
-                 "failure_reason": env.task.failure_reason},
+                 "failure_reason": env.task.failure_reason, "perturb": float(perturb),
+                 "disturbed_frames": int(disturbed)},
     }
