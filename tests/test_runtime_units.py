@@ -207,3 +207,37 @@ def test_opencv_camera_reads_a_video_file_resizes_and_goes_stale(tmp_path):
         cam.stop()
     with pytest.raises(RuntimeError, match="--camera"):
         OpenCVCamera(str(tmp_path / "missing.avi"), (32, 32)).start(timeout=2)
+
+
+def test_servo_process_shutdown_has_a_deadline():
+    """A backend whose disconnect never returns (ur_rtde's, once the controller has gone) cannot keep the
+    servo process alive: the shutdown is abandoned at the deadline and reported."""
+    import threading
+    import time
+
+    from sage_jax.runtime.servo_process import SHUTDOWN_DEADLINE_S, shutdown_within
+
+    class Backend:
+        def __init__(self, hang):
+            self.hang, self.released = hang, threading.Event()
+
+        def shutdown(self):
+            if self.hang:
+                self.released.wait()  # blocks until the test lets go
+            return ["servoStop=True", "control.disconnect"]
+
+    stuck = Backend(hang=True)
+    t0 = time.monotonic()
+    done, finished = shutdown_within(stuck, 0.3)
+    assert not finished and 0.3 <= time.monotonic() - t0 < 2.0
+    assert len(done) == 1 and "unfinished after 0.3 s" in done[0]
+    stuck.released.set()
+    assert shutdown_within(Backend(hang=False), 0.3) == (["servoStop=True", "control.disconnect"], True)
+
+    class Broken:
+        def shutdown(self):
+            raise OSError("socket closed")
+
+    done, finished = shutdown_within(Broken(), 0.3)
+    assert finished and done == ["shutdown failed: OSError: socket closed"]
+    assert SHUTDOWN_DEADLINE_S < 15.0  # under the policy process's wait for the shutdown report

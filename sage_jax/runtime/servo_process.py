@@ -39,6 +39,11 @@ STOP, INFERENCE_START, INFERENCE_BUDGET, FRAME_TIME, MAX_FRAME_AGE = range(5)
 PAGE_SLOTS = 16
 START_TIMEOUT_S = 40.0
 RELAY_PERIOD_S = 0.001
+# The servo process gives its backend's shutdown (servoStop, stopScript, the disconnects) this long. ur_rtde's
+# disconnect can block for good once the controller has gone (it sits in its reconnect loop), and with the
+# policy process gone too nothing would ever kill the servo process. It is under the policy process's own
+# 15 s wait, so that one still gets the shutdown report.
+SHUTDOWN_DEADLINE_S = 10.0
 
 
 def _page(path: str, create: bool) -> np.memmap:
@@ -75,6 +80,27 @@ class SharedSupervisor(Supervisor):
         ft, max_age = float(p[FRAME_TIME]), float(p[MAX_FRAME_AGE])
         if math.isfinite(ft) and math.isfinite(max_age):
             check_frame_age("camera", now - ft, max_age)
+
+
+def shutdown_within(backend, seconds: float) -> tuple[list, bool]:
+    """``backend.shutdown()`` with a deadline: (what it did, whether it finished). Past the deadline the
+    shutdown thread is abandoned (it is a daemon) and the report says so; the servo stop comes first in
+    every backend's shutdown, so what is left hanging is a disconnect."""
+    out: dict = {}
+
+    def run():
+        try:
+            out["done"] = backend.shutdown()
+        except Exception as e:  # noqa: BLE001
+            out["done"] = [f"shutdown failed: {type(e).__name__}: {e}"]
+
+    t = threading.Thread(target=run, name="servo-shutdown", daemon=True)
+    t.start()
+    t.join(seconds)
+    if t.is_alive():
+        return [f"backend shutdown unfinished after {seconds:g} s (abandoned: ur_rtde's disconnect can block "
+                f"when the controller has gone)"], False
+    return list(out.get("done") or []), True
 
 
 def _child_main(argv) -> int:
@@ -122,11 +148,13 @@ def _child_main(argv) -> int:
         backend.state()  # the controller answers
     except RuntimeFault as f:
         send(ev="connect_failed", kind=f.kind, message=f.message)
-        backend.shutdown()
+        if not shutdown_within(backend, SHUTDOWN_DEADLINE_S)[1]:
+            os._exit(3)
         return 3
     except Exception as e:  # noqa: BLE001
         send(ev="connect_failed", kind="exception", message=f"{type(e).__name__}: {e}")
-        backend.shutdown()
+        if not shutdown_within(backend, SHUTDOWN_DEADLINE_S)[1]:
+            os._exit(3)
         return 3
     send(ev="connected", servo_frequency=backend.servo_frequency, pacing_note=backend.pacing_note)
 
@@ -178,7 +206,7 @@ def _child_main(argv) -> int:
     if not started.is_set():
         backend.stop_motion()
     shutdown_requested.wait()
-    done = backend.shutdown()
+    done, finished = shutdown_within(backend, SHUTDOWN_DEADLINE_S)
     send(ev="shutdown", done=done)
     try:  # the page's file goes with the process that used it last (the policy process may be gone)
         os.unlink(args["page"])
@@ -188,7 +216,9 @@ def _child_main(argv) -> int:
         out.close()
     except (BrokenPipeError, OSError):
         pass
-    if release_dead_interfaces():  # see ur5.py: destroying them would abort the process
+    # see ur5.py: destroying dead interfaces would abort the process; an abandoned shutdown thread still
+    # holds its interfaces
+    if release_dead_interfaces() or not finished:
         os._exit(0)
     return 0
 
