@@ -57,8 +57,13 @@ def test_collect_refuses_other_task_or_settings(tmp_path):
         collect("push_buttons", 2, tmp_path / "neg", workers=1, image_size=32, perturb=-0.01, log=lambda m: None)
     with pytest.raises(ValueError, match="valid"):
         collect("push_buttons:endless", 2, tmp_path / "x", workers=1, log=lambda m: None)
-    # a dataset of an older version of the task (here: one that records no version) is not appended to
+    # a dataset made before --perturb existed records none, and was collected without
     manifest = json.loads((out / "manifest.json").read_text())
+    del manifest["metadata"]["perturb"]
+    (out / "manifest.json").write_text(json.dumps(manifest))
+    with pytest.raises(ValueError, match="perturb=None, not 0.03"):
+        collect("push_buttons", 2, out, workers=1, image_size=32, perturb=0.03, log=lambda m: None)
+    # a dataset of an older version of the task (here: one that records no version) is not appended to
     assert manifest["metadata"]["task_version"] == 2
     del manifest["metadata"]["task_version"]
     (out / "manifest.json").write_text(json.dumps(manifest))

@@ -24,6 +24,8 @@ from sage_jax.sim import scene
 from sage_jax.sim.registry import parse_task
 
 MAX_ATTEMPTS = 5
+# collect settings that datasets made before them do not record, with the value those datasets had
+UNRECORDED_SETTINGS = {"perturb": 0.0}
 _WORKER: dict = {}
 
 
@@ -62,8 +64,8 @@ def _format_eta(seconds: float) -> str:
 
 def _open_or_create(out: Path, task: str, variant, image_size: int, boundary: str, seed: int, env_spec,
                     task_version: int = 1, perturb: float = 0.0) -> Dataset:
-    # flag settings a dataset must share with this call (a dataset that records no perturb was collected
-    # without); the task version is checked apart, since a dataset that records none is version 1
+    # flag settings a dataset must share with this call; the task version is checked apart, since a dataset
+    # that records none is version 1
     settings = {"variant": variant, "boundary": boundary, "seed": int(seed), "image_size": int(image_size),
                 "perturb": float(perturb)}
     wanted = {**settings, "task_version": int(task_version)}
@@ -79,7 +81,7 @@ def _open_or_create(out: Path, task: str, variant, image_size: int, boundary: st
                              f"code makes version {wanted['task_version']} (its scene or expert changed); choose "
                              f"another --out")
         for key, value in settings.items():
-            if meta.get(key, 0.0 if key == "perturb" else value) != value:
+            if meta.get(key, UNRECORDED_SETTINGS.get(key, value)) != value:
                 raise ValueError(f"{out}: dataset was collected with {key}={meta.get(key)!r}, not {value!r} "
                                  f"(flag --{key if key != 'variant' else 'task'}); choose another --out to change it")
         return ds
