@@ -121,10 +121,50 @@ def test_distracting_variants_add_unseen_colours():
     assert env.has_body("distractor_green")
 
 
+def test_push_buttons_clutter_variant():
+    # :clutter (a variant to train on): the default variant's panel for the same seed, plus 0-2 extra
+    # buttons per scene, in view, clear of the panel and of each other, in saturated colours at least 25°
+    # of hue from the task's three and never grey; a press on one is a wrong-order failure.
+    import colorsys
+    from sage_jax.sim.tasks import push_buttons as pb
+    assert "push_buttons:clutter" in list_tasks()
+    plain, env = make_env("push_buttons", image_size=32), make_env("push_buttons:clutter", image_size=32)
+    task_hues = [colorsys.rgb_to_hsv(*map(float, pb.COLOURS[c].split()[:3]))[0] * 360 for c in pb.ORDER]
+    counts, clutter_seed = set(), None
+    try:
+        for seed in range(40):
+            plain.reset(seed=seed)
+            env.reset(seed=seed)
+            for b in pb.ORDER:
+                np.testing.assert_array_equal(env.task.positions[b], plain.task.positions[b])
+            extra = [b for b in env.task.positions if b.startswith("clutter_")]
+            counts.add(len(extra))
+            for b in extra:
+                p = env.task.positions[b][:2]
+                others = [q[:2] for c, q in env.task.positions.items() if c != b]
+                assert min(np.linalg.norm(p - q) for q in others) >= 0.11 - 1e-9, (seed, b)
+                assert np.all(np.abs(env.camera_uv(env.task.positions[b] + [0, 0, 0.04])) < 0.9), (seed, b)
+                rgba = env.model.geom_rgba[env.model.geom(f"cap_{b}").id]
+                h, s, v = colorsys.rgb_to_hsv(*map(float, rgba[:3]))
+                assert s >= pb.CLUTTER_SATURATION[0] - 1e-6 and v >= pb.CLUTTER_VALUE[0] - 1e-6, (seed, b, rgba)
+                assert min(abs((h * 360 - t + 180) % 360 - 180) for t in task_hues) >= 25 - 1e-6, (seed, b, h)
+            for b in set(pb.ORDER + env.task.buttons) - set(env.task.positions):  # left out: under the table
+                assert env.body_pos(f"cap_{b}")[2] < -0.5
+            if extra and clutter_seed is None:
+                clutter_seed = seed
+        assert counts == {0, 1, 2}
+        env.reset(seed=clutter_seed)
+        res = _press(env, env.task.positions["clutter_0"][:2])
+        assert res.failed and res.done and "clutter_0" in res.info["failure_reason"]
+    finally:
+        plain.close()
+        env.close()
+
+
 def test_every_button_is_in_the_wrist_view_at_the_home_pose():
     # A policy sees only its last frames, so it can find the next button only if it is in view from the
     # pose the expert returns to between presses (the home pose).
-    for name in ("push_buttons:distracting", "push_buttons:scattered"):
+    for name in ("push_buttons:distracting", "push_buttons:scattered", "push_buttons:clutter"):
         env = make_env(name, image_size=32)
         try:
             for seed in range(30):

@@ -30,6 +30,16 @@ def test_expert_succeeds_on_distracting_variant(task):
     env.close()
 
 
+def test_expert_ignores_the_clutter_buttons():
+    # push_buttons:clutter, on the first seeds with one and with two extra buttons (seeds 2 and 5)
+    env = make_env("push_buttons:clutter", image_size=48)
+    for seed, n in ((2, 1), (5, 2)):
+        r = expert_episode(env, make_expert(env, seed=seed), seed)
+        assert sum(b.startswith("clutter_") for b in env.task.positions) == n
+        assert r["info"]["success"], r["info"]
+    env.close()
+
+
 def test_push_buttons_episode_length():
     env = make_env("push_buttons", image_size=48)
     steps = [expert_episode(env, make_expert(env, seed=s), s)["info"]["steps"] for s in range(3)]

@@ -5,7 +5,7 @@ from __future__ import annotations
 from sage_jax.sim.tasks.base import Task
 
 VARIANTS = {
-    "push_buttons": (None, "distracting", "scattered"),
+    "push_buttons": (None, "distracting", "scattered", "clutter"),
     "sort_blocks": (None, "distracting", "endless", "scattered"),
     "wipe_dish": (None, "distracting", "scattered"),
 }

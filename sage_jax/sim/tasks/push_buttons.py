@@ -11,6 +11,10 @@ Layouts:
 - ``:scattered``: each button anywhere in the view (the layout of the first landings, and of the runtime
   test fixture). Learning it from 150 demonstrations takes far more training than a 2-core CPU gives in
   45 minutes (best CPU run: 0.20 / 0.05 / 0.00, RESULTS.md); it stays for GPU-sized runs.
+- ``:clutter``: a variant to train on, not to report. The panel of the default layout (the same panel for
+  the same seed), plus 0-2 extra buttons of a random colour per scene, placed like the distracting grey
+  one. Their colours are saturated hues away from the task's three (`clutter_colour`), never grey, so
+  ``:distracting`` stays a test of a colour the policy has not seen. Pressing one is a wrong-order failure.
 Either way the ambiguity is the same: after each press the arm returns to the survey pose, whose view is
 the same before and after the press; only the stage says which button is next.
 """
@@ -28,6 +32,12 @@ COLOURS = {
     "grey": "0.5 0.5 0.5 1",  # distracting variant only
 }
 ORDER = ("yellow", "pink", "blue")
+# :clutter: at most this many extra buttons, and the hues (degrees) their colours may take: at least 25°
+# from the task's yellow (51°), blue (225°) and pink (332°); saturation and value keep them far from grey.
+MAX_CLUTTER = 2
+CLUTTER_HUES = ((357.0 - 360.0, 26.0), (76.0, 200.0), (250.0, 307.0))
+CLUTTER_SATURATION = (0.6, 0.95)
+CLUTTER_VALUE = (0.6, 0.95)
 HOUSING_TOP = 0.03
 CAP_HALF = 0.008
 CAP_RADIUS = 0.024
@@ -56,12 +66,15 @@ PANEL_SPACING = (0.11, 0.13)
 class PushButtons(Task):
     name = "push_buttons"
     stage_names = ("press_yellow", "press_pink", "press_blue")
-    variants = ("distracting", "scattered")
+    variants = ("distracting", "scattered", "clutter")
     version = 2  # 2: the button panel became the default layout
     max_steps = 400
 
     @property
     def buttons(self) -> tuple[str, ...]:
+        """Every button the scene's model holds (a :clutter scene may leave some of its extra ones out)."""
+        if self.variant == "clutter":
+            return ORDER + tuple(f"clutter_{i}" for i in range(MAX_CLUTTER))
         return ORDER + (("grey",) if self.variant == "distracting" else ())
 
     def layout(self, rng: np.random.Generator) -> dict[str, np.ndarray]:
@@ -77,26 +90,40 @@ class PushButtons(Task):
         if "grey" in self.buttons:  # anywhere in view, clear of the panel's buttons
             avoid = [(p, 0.11) for p in out.values()]
             out["grey"] = sample_positions(rng, 1, 0.0, x_range=X_RANGE, y_range=Y_RANGE, avoid=avoid)[0]
+        if self.variant == "clutter":  # like the grey button, and clear of each other
+            n = int(rng.integers(0, MAX_CLUTTER + 1))
+            if n:
+                avoid = [(p, 0.11) for p in out.values()]
+                xy = sample_positions(rng, n, 0.11, x_range=X_RANGE, y_range=Y_RANGE, avoid=avoid)
+                out.update({f"clutter_{i}": q for i, q in enumerate(xy)})
         return out
 
     def objects_xml(self) -> str:
         out = []
         for b in self.buttons:
+            rgba = COLOURS.get(b, "0.2 0.8 0.3 1")  # a :clutter cap's colour is drawn per scene
             out.append(f"""
 <body name="button_{b}" mocap="true" pos="0 0 -1">
   <geom type="cylinder" pos="0 0 {HOUSING_TOP / 2}" size="0.036 {HOUSING_TOP / 2}" rgba="0.18 0.18 0.2 1"/>
 </body>
 <body name="cap_{b}" mocap="true" pos="0 0 -1">
-  <geom name="cap_{b}" type="cylinder" size="{CAP_RADIUS} {CAP_HALF}" rgba="{COLOURS[b]}"/>
+  <geom name="cap_{b}" type="cylinder" size="{CAP_RADIUS} {CAP_HALF}" rgba="{rgba}"/>
 </body>""")
         return "\n".join(out)
 
     def reset(self, rng: np.random.Generator) -> None:
+        # positions holds the buttons in this scene; a :clutter button left out stays below the table
         self.positions = {b: np.array([p[0], p[1], 0.0]) for b, p in self.layout(rng).items()}
-        self.depression = {b: 0.0 for b in self.buttons}
-        self.armed = {b: True for b in self.buttons}
+        self.depression = {b: 0.0 for b in self.positions}
+        self.armed = {b: True for b in self.positions}
+        for b in self.buttons:
+            if b not in self.positions:
+                self.env.set_body(f"button_{b}", [0.0, 0.0, -1.0])
+                self.env.set_body(f"cap_{b}", [0.0, 0.0, -1.0])
         for b, p in self.positions.items():
             self.env.set_body(f"button_{b}", p)
+            if b.startswith("clutter_"):
+                self.env.set_rgba(f"cap_{b}", clutter_colour(rng))
         self._place_caps()
 
     def cap_top(self, b: str) -> float:
@@ -133,3 +160,16 @@ class PushButtons(Task):
 
     def info(self) -> dict:
         return {**super().info(), "pressed": [w for k, w, _ in self.events if k == "press"]}
+
+
+def clutter_colour(rng: np.random.Generator) -> np.ndarray:
+    """An RGBA colour for a :clutter button: a hue from CLUTTER_HUES (each range weighted by its width),
+    saturation and value from CLUTTER_SATURATION and CLUTTER_VALUE."""
+    widths = np.array([hi - lo for lo, hi in CLUTTER_HUES])
+    lo, hi = CLUTTER_HUES[int(rng.choice(len(widths), p=widths / widths.sum()))]
+    h = (rng.uniform(lo, hi) % 360.0) / 60.0
+    s, v = rng.uniform(*CLUTTER_SATURATION), rng.uniform(*CLUTTER_VALUE)
+    c = v * s
+    x = c * (1 - abs(h % 2 - 1))
+    rgb = [(c, x, 0), (x, c, 0), (0, c, x), (0, x, c), (x, 0, c), (c, 0, x)][int(h) % 6]
+    return np.array([*(np.asarray(rgb) + v - c), 1.0])
