@@ -19,6 +19,9 @@ TRIALS=${TRIALS:-20}
 TASKS=${TASKS:-"push_buttons sort_blocks wipe_dish"}
 # DART-style disturbances of the expert's executed TCP targets, in metres (sage_jax.collect --perturb; 0 = none)
 PERTURB=${PERTURB:-0}
+# task:variant names to collect the demonstrations from instead of the standard task (evaluation stays on
+# the standard and distracting variants), e.g. TRAIN_VARIANTS=push_buttons:clutter
+TRAIN_VARIANTS=${TRAIN_VARIANTS:-}
 mkdir -p "$OUT"
 say() { echo "[paper_table $(date +%H:%M:%S)] $*"; }
 # evaluate LABEL DEST ARGS...: sage_jax.evaluate ARGS --out DEST, unless DEST already holds results
@@ -31,8 +34,10 @@ evaluate() {
 
 for task in $TASKS; do
   data="$OUT/data/$task"
-  say "$task: dataset ($EPISODES episodes) -> $data"
-  $PY -m sage_jax.collect --task "$task" --episodes "$EPISODES" --image_size "$IMAGE_SIZE" \
+  source_task=$task
+  for tv in $TRAIN_VARIANTS; do [ "${tv%%:*}" = "$task" ] && source_task=$tv; done
+  say "$task: dataset ($EPISODES episodes of $source_task) -> $data"
+  $PY -m sage_jax.collect --task "$source_task" --episodes "$EPISODES" --image_size "$IMAGE_SIZE" \
     --perturb "$PERTURB" --out "$data"
   for method in sage dp; do
     run="$OUT/runs/${task}_$method"
