@@ -21,6 +21,8 @@ the same before and after the press; only the stage says which button is next.
 
 from __future__ import annotations
 
+import colorsys
+
 import numpy as np
 
 from sage_jax.sim.tasks.base import Task, sample_positions
@@ -167,9 +169,6 @@ def clutter_colour(rng: np.random.Generator) -> np.ndarray:
     saturation and value from CLUTTER_SATURATION and CLUTTER_VALUE."""
     widths = np.array([hi - lo for lo, hi in CLUTTER_HUES])
     lo, hi = CLUTTER_HUES[int(rng.choice(len(widths), p=widths / widths.sum()))]
-    h = (rng.uniform(lo, hi) % 360.0) / 60.0
-    s, v = rng.uniform(*CLUTTER_SATURATION), rng.uniform(*CLUTTER_VALUE)
-    c = v * s
-    x = c * (1 - abs(h % 2 - 1))
-    rgb = [(c, x, 0), (x, c, 0), (0, c, x), (0, x, c), (x, 0, c), (c, 0, x)][int(h) % 6]
-    return np.array([*(np.asarray(rgb) + v - c), 1.0])
+    hue = (rng.uniform(lo, hi) % 360.0) / 360.0
+    saturation, value = rng.uniform(*CLUTTER_SATURATION), rng.uniform(*CLUTTER_VALUE)
+    return np.array([*colorsys.hsv_to_rgb(hue, saturation, value), 1.0])
