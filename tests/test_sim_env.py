@@ -148,7 +148,7 @@ def test_push_buttons_clutter_variant():
                 h, s, v = colorsys.rgb_to_hsv(*map(float, rgba[:3]))
                 assert s >= pb.CLUTTER_SATURATION[0] - 1e-6 and v >= pb.CLUTTER_VALUE[0] - 1e-6, (seed, b, rgba)
                 assert min(abs((h * 360 - t + 180) % 360 - 180) for t in task_hues) >= 25 - 1e-6, (seed, b, h)
-            for b in set(pb.ORDER + env.task.buttons) - set(env.task.positions):  # left out: under the table
+            for b in set(env.task.buttons) - set(env.task.positions):  # left out: under the table
                 assert env.body_pos(f"cap_{b}")[2] < -0.5
             if extra and clutter_seed is None:
                 clutter_seed = seed

@@ -37,6 +37,8 @@ ORDER = ("yellow", "pink", "blue")
 # :clutter: at most this many extra buttons, and the hues (degrees) their colours may take: at least 25°
 # from the task's yellow (51°), blue (225°) and pink (332°); saturation and value keep them far from grey.
 MAX_CLUTTER = 2
+# how far an extra button (the distracting grey one, a :clutter one) stays from every other button (m)
+EXTRA_CLEARANCE = 0.11
 CLUTTER_HUES = ((357.0 - 360.0, 26.0), (76.0, 200.0), (250.0, 307.0))
 CLUTTER_SATURATION = (0.6, 0.95)
 CLUTTER_VALUE = (0.6, 0.95)
@@ -89,16 +91,20 @@ class PushButtons(Task):
         spacing = rng.uniform(*PANEL_SPACING)
         axis = np.array([-np.sin(yaw), np.cos(yaw)])  # the panel's local y axis
         out = {b: centre + (i - 1) * spacing * axis for i, b in enumerate(ORDER)}
-        if "grey" in self.buttons:  # anywhere in view, clear of the panel's buttons
-            avoid = [(p, 0.11) for p in out.values()]
-            out["grey"] = sample_positions(rng, 1, 0.0, x_range=X_RANGE, y_range=Y_RANGE, avoid=avoid)[0]
-        if self.variant == "clutter":  # like the grey button, and clear of each other
-            n = int(rng.integers(0, MAX_CLUTTER + 1))
-            if n:
-                avoid = [(p, 0.11) for p in out.values()]
-                xy = sample_positions(rng, n, 0.11, x_range=X_RANGE, y_range=Y_RANGE, avoid=avoid)
-                out.update({f"clutter_{i}": q for i, q in enumerate(xy)})
+        extra = self._extra_buttons(rng)
+        if extra:  # anywhere in view, clear of the panel's buttons and of each other
+            avoid = [(p, EXTRA_CLEARANCE) for p in out.values()]
+            xy = sample_positions(rng, len(extra), EXTRA_CLEARANCE, x_range=X_RANGE, y_range=Y_RANGE, avoid=avoid)
+            out.update(zip(extra, xy))
         return out
+
+    def _extra_buttons(self, rng: np.random.Generator) -> list[str]:
+        """The buttons a scene adds to the panel's: the distracting grey one, or 0-MAX_CLUTTER :clutter ones."""
+        if self.variant == "distracting":
+            return ["grey"]
+        if self.variant == "clutter":
+            return [f"clutter_{i}" for i in range(int(rng.integers(0, MAX_CLUTTER + 1)))]
+        return []
 
     def objects_xml(self) -> str:
         out = []
