@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from sage_jax.sim.tasks.base import Task
 
+# every task and its variants (None: the standard task); the one list of them
 VARIANTS = {
     "push_buttons": (None, "distracting", "scattered", "clutter"),
     "sort_blocks": (None, "distracting", "endless", "scattered"),

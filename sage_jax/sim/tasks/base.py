@@ -24,7 +24,6 @@ Y_RANGE = (-0.26, 0.26)
 class Task:
     name: str = ""
     stage_names: Sequence[str] = ()
-    variants: Sequence[str] = ("distracting",)
     max_steps: int = 400  # a generous evaluation horizon at 10 Hz
     # Raised when the scene or the expert changes what a demonstration looks like, so that `collect` does not
     # append new episodes to a dataset of the old kind (datasets that record none are version 1).

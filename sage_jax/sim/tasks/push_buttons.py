@@ -70,7 +70,6 @@ PANEL_SPACING = (0.11, 0.13)
 class PushButtons(Task):
     name = "push_buttons"
     stage_names = ("press_yellow", "press_pink", "press_blue")
-    variants = ("distracting", "scattered", "clutter")
     version = 2  # 2: the button panel became the default layout
     max_steps = 400
 

@@ -47,7 +47,6 @@ ENDLESS_MIN_EACH = 2
 class SortBlocks(Task):
     name = "sort_blocks"
     stage_names = ("red_1", "blue_1", "red_2", "blue_2")
-    variants = ("distracting", "endless", "scattered")
     version = 2  # 2: the tighter patch and yaw range became the default layout
 
     def __init__(self, variant):

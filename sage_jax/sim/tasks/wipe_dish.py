@@ -40,7 +40,6 @@ class WipeDish(Task):
     name = "wipe_dish"
     stage_names = ("grab_cloth", "dip_cloth", "wipe_dish")
     max_steps = 450
-    variants = ("distracting", "scattered")
     version = 2  # 2: the fixed arrangement became the default layout
     grip_widths = {"cloth": CLOTH_GRIP}
 
