@@ -19,6 +19,8 @@ TRIALS=${TRIALS:-20}
 TASKS=${TASKS:-"push_buttons sort_blocks wipe_dish"}
 # DART-style disturbances of the expert's executed TCP targets, in metres (sage_jax.collect --perturb; 0 = none)
 PERTURB=${PERTURB:-0}
+# probability per press, grasp or dip that the expert misses and retries (sage_jax.collect --near_miss; 0 = none)
+NEAR_MISS=${NEAR_MISS:-0}
 # task:variant names to collect the demonstrations from instead of the standard task (evaluation stays on
 # the standard and distracting variants), e.g. TRAIN_VARIANTS=push_buttons:clutter
 TRAIN_VARIANTS=${TRAIN_VARIANTS:-}
@@ -38,7 +40,7 @@ for task in $TASKS; do
   for tv in $TRAIN_VARIANTS; do [ "${tv%%:*}" = "$task" ] && source_task=$tv; done
   say "$task: dataset ($EPISODES episodes of $source_task) -> $data"
   $PY -m sage_jax.collect --task "$source_task" --episodes "$EPISODES" --image_size "$IMAGE_SIZE" \
-    --perturb "$PERTURB" --out "$data"
+    --perturb "$PERTURB" --near_miss "$NEAR_MISS" --out "$data"
   for method in sage dp; do
     run="$OUT/runs/${task}_$method"
     flag=$([ "$method" = dp ] && echo "--config.model.use_state=False" || echo "")

@@ -26,6 +26,9 @@ _SEED = flags.DEFINE_integer("seed", 0, "base seed; episode i's seed depends onl
 _PERTURB = flags.DEFINE_float("perturb", 0.0, "scale in metres of the TCP disturbances added to the executed "
                               "actions, recorded actions staying the expert's (DART-style; sage_jax.sim.perturb); "
                               "0 = clean demonstrations")
+_NEAR_MISS = flags.DEFINE_float("near_miss", 0.0, "probability per press, grasp or dip that the expert's attempt is "
+                                "made to miss (beside the target, or above the water) and is then retried, recorded "
+                                "actions staying the expert's (sage_jax.sim.perturb.NearMiss); 0 = none")
 
 
 def main(argv) -> None:
@@ -37,7 +40,7 @@ def main(argv) -> None:
     try:
         summary = collect(_TASK.value, _EPISODES.value, _OUT.value, workers=_WORKERS.value,
                           image_size=_IMAGE_SIZE.value, boundary=_BOUNDARY.value, seed=_SEED.value,
-                          perturb=_PERTURB.value)
+                          perturb=_PERTURB.value, near_miss=_NEAR_MISS.value)
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         sys.exit(2)

@@ -55,6 +55,10 @@ def test_collect_refuses_other_task_or_settings(tmp_path):
         collect("push_buttons", 2, out, workers=1, image_size=32, perturb=0.03, log=lambda m: None)
     with pytest.raises(ValueError, match="perturb=-0.01.*>= 0 metres"):
         collect("push_buttons", 2, tmp_path / "neg", workers=1, image_size=32, perturb=-0.01, log=lambda m: None)
+    with pytest.raises(ValueError, match="near_miss=0.0, not 0.3.*--near_miss"):
+        collect("push_buttons", 2, out, workers=1, image_size=32, near_miss=0.3, log=lambda m: None)
+    with pytest.raises(ValueError, match="near_miss=1.5.*probability"):
+        collect("push_buttons", 2, tmp_path / "nm", workers=1, image_size=32, near_miss=1.5, log=lambda m: None)
     with pytest.raises(ValueError, match="valid"):
         collect("push_buttons:endless", 2, tmp_path / "x", workers=1, log=lambda m: None)
     # a dataset made before --perturb existed records none, and was collected without
@@ -86,15 +90,16 @@ def test_collect_cli_sort_blocks_pre_grasp(tmp_path):
     assert r.returncode == 2 and "sort_blocks" in r.stderr
 
 
-def test_collect_cli_perturb_is_recorded_and_kept_on_resume(tmp_path):
+def test_collect_cli_perturb_and_near_miss_are_recorded_and_kept_on_resume(tmp_path):
     out = tmp_path / "shaken"
     cmd = [sys.executable, "-m", "sage_jax.collect", "--task", "push_buttons", "--out", str(out), "--workers", "1",
-           "--image_size", "32", "--perturb", "0.03"]
+           "--image_size", "32", "--near_miss", "0.5", "--perturb", "0.03"]
     subprocess.run(cmd + ["--episodes", "1"], capture_output=True, text=True, check=True)
     ds = Dataset.open(out)
-    assert ds.manifest["metadata"]["perturb"] == 0.03
+    assert ds.manifest["metadata"]["perturb"] == 0.03 and ds.manifest["metadata"]["near_miss"] == 0.5
     info = ds.load_episode(0).info
     assert info["perturb"] == 0.03 and info["disturbed_frames"] > 0 and info["success"]
+    assert info["near_miss"] == 0.5 and info["near_misses"] >= 1
     r = subprocess.run(cmd + ["--episodes", "2"], capture_output=True, text=True, check=True)
     assert json.loads(r.stdout.strip().splitlines()[-1])["written"] == 1
     r = subprocess.run(cmd[:-1] + ["0", "--episodes", "3"], capture_output=True, text=True)

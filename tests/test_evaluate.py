@@ -4,6 +4,7 @@ import json
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 from sage_jax.policy_api import PolicySpec
@@ -142,6 +143,10 @@ def test_trial_trace_reports_where_the_policy_went():
     kinds = [e[0] for e in row["events"]]
     assert row["stages_completed"] == 4 and kinds.count("grasp") == 4 and kinds.count("place") == 4
     assert "closest_to_first_button_mm" not in row and row["lowest_height_m"] < 0.05
+    # every close of the expert's gripper: centred on a block (within the grasp tolerance), jaws square to it
+    closes = row["closes"]
+    assert len(closes) == 4 and [c["held"] for c in closes] == [c["block"] for c in closes]
+    assert all(np.hypot(*c["offset_mm"][:2]) < 22 and abs(c["yaw_off_deg"]) < 6 for c in closes)
 
 
 def test_evaluate_overrides_guidance_and_denoising_steps(tmp_path):

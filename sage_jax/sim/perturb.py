@@ -60,3 +60,78 @@ class ActionPerturbation:
         out = np.array(action, np.float32, copy=True)
         out[:3] += self.offset().astype(np.float32)
         return out
+
+
+# What a near miss does at each tagged expert segment (the tags of `experts.base.Waypoint`), and how
+# far: a press or a grasp lands beside its target in the table plane, a dip stops above the water.
+# The distances clear each task's tolerance even after the expert's own aim jitter: a press counts
+# within 24 mm of the cap's centre (aim jitter up to 8.5 mm), a grasp within 22 mm of the object's
+# (jitter up to 7 mm); the dip aims 16-24 mm under the water line. They stay short of every other
+# target: buttons are >= 110 mm apart, blocks >= 75 mm.
+NEAR_MISS = {
+    "press": ("planar", (0.034, 0.044)),
+    "grasp": ("planar", (0.030, 0.040)),
+    "dip": ("above", (0.030, 0.040)),
+}
+NEAR_MISS_RAMP = 4  # control steps over which a near miss's offset builds up
+
+
+class NearMiss:
+    """Missed presses, grasps and dips that the expert then retries (``rate`` = 0: none).
+
+    A policy's own failures look like this: a dip just beside the button, a close beside the block, a
+    cloth that stopped short of the water. A state estimator trained only on successful attempts has
+    never seen one, and takes it for the success it resembles (measured on push_buttons: the estimate
+    moved on after a dip 31 mm off the first button; on wipe_dish: it switched to wiping with a dry
+    cloth). Here each tagged attempt of the expert (a press, a grasp, a dip) misses with probability
+    ``rate`` (``tags``: which kinds of attempt; all by default): from the start of the segment before it (the descent) to the end of the segment after it
+    (the rise), the executed TCP target is offset as `NEAR_MISS` says, building up over
+    `NEAR_MISS_RAMP` steps, then released at once. The recorded actions stay the expert's, aimed at
+    the target, and the stage labels stay on the stage whose attempt failed. The expert plans from the
+    simulator's state, so it sees the miss and tries again.
+    """
+
+    def __init__(self, rate: float, seed: int, tags=tuple(NEAR_MISS)):
+        if not 0 <= rate <= 1:
+            raise ValueError(f"near-miss rate must be a probability per attempt in [0, 1], got {rate}")
+        unknown = sorted(set(tags) - set(NEAR_MISS))
+        if unknown:
+            raise ValueError(f"near-miss tags {unknown}: expected some of {sorted(NEAR_MISS)}")
+        self.rate = float(rate)
+        self.tags = tuple(tags)
+        self.rng = np.random.default_rng([int(seed), 0x4E4D])
+        self._offset = np.zeros(3)
+        self._until = -1  # the expert segment index after which the miss is released
+        self._seen = -1  # the last expert segment index looked at
+        self._step = 0
+        self.misses = 0
+
+    @property
+    def active(self) -> bool:
+        return self._until >= 0
+
+    def offset(self, expert) -> np.ndarray:
+        """The offset for this control step's executed action (and advance by one step), given the
+        expert (a `WaypointExpert`) after its ``act`` of this step."""
+        if self.rate == 0:
+            return np.zeros(3)
+        index = expert.segment_index
+        if self.active and index > self._until:
+            self._until = -1
+        if index != self._seen:
+            self._seen = index
+            tag = expert.next_tag
+            if not self.active and tag in self.tags and self.rng.random() < self.rate:
+                kind, (lo, hi) = NEAR_MISS[tag]
+                length = self.rng.uniform(lo, hi)
+                if kind == "planar":
+                    angle = self.rng.uniform(0, 2 * np.pi)
+                    self._offset = np.array([np.cos(angle), np.sin(angle), 0.0]) * length
+                else:
+                    self._offset = np.array([0.0, 0.0, length])
+                self._until, self._step = index + 2, 0
+                self.misses += 1
+        if not self.active:
+            return np.zeros(3)
+        self._step += 1
+        return self._offset * min(1.0, self._step / NEAR_MISS_RAMP)

@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from sage_jax.sim.perturb import ActionPerturbation
+from sage_jax.sim.perturb import ActionPerturbation, NearMiss
 
 
 def expert_episode(env, expert, seed: int, max_steps: int | None = None, scene_seed: int | None = None,
-                   perturb: float = 0.0) -> dict:
+                   perturb: float = 0.0, near_miss: float = 0.0) -> dict:
     """Frames, proprio, actions and per-frame stage labels of one expert episode.
 
     Frame t holds the observation at time t, the action the expert took from it, and the
@@ -16,10 +16,13 @@ def expert_episode(env, expert, seed: int, max_steps: int | None = None, scene_s
     The scene is drawn from ``scene_seed`` if given (one fixed scene, experts varying), else ``seed``.
     perturb: scale in metres of the TCP disturbances added to the executed actions (`perturb.py`);
     the recorded actions stay the expert's. 0 = none.
+    near_miss: probability that a press, grasp or dip of the expert is made to miss and then retried
+    (`perturb.NearMiss`); the recorded actions stay the expert's. 0 = none.
     """
     obs = env.reset(seed=seed if scene_seed is None else scene_seed)
     max_steps = max_steps or env.task.max_steps
     disturb = ActionPerturbation(perturb, seed)
+    miss = NearMiss(near_miss, seed)
     rgb, proprio, action, stage = [], [], [], []
     disturbed = 0
     res = None
@@ -30,6 +33,7 @@ def expert_episode(env, expert, seed: int, max_steps: int | None = None, scene_s
         action.append(a)
         stage.append(env.status()[0])
         executed = disturb.apply(a)
+        executed[:3] += miss.offset(expert).astype(np.float32)
         disturbed += bool(np.any(executed[:3] != a[:3]))
         res = env.step(executed)
         obs = res.obs
@@ -46,5 +50,6 @@ def expert_episode(env, expert, seed: int, max_steps: int | None = None, scene_s
                  "failed": bool(failed), "steps": len(action), "task": env.spec.task,
                  "variant": env.task.variant, "boundary": expert.boundary,
                  "failure_reason": env.task.failure_reason, "perturb": float(perturb),
-                 "disturbed_frames": int(disturbed)},
+                 "disturbed_frames": int(disturbed), "near_miss": float(near_miss),
+                 "near_misses": int(miss.misses)},
     }

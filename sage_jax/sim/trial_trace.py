@@ -3,11 +3,33 @@
 For every task: the frames spent in each predicted stage, the task's event log (grasps, drops,
 placements, presses, stage completions, with the step of each), the lowest TCP height and the final
 TCP position. For push_buttons also the closest approach to the first button (in the table plane, with
-the TCP height there)."""
+the TCP height there). For sort_blocks every close command ("closes"): its step, the nearest block on the
+table, that block's centre in the TCP frame (mm: across the jaws, along them, height), the yaw between
+the jaws and the block's nearest face pair (degrees), and whether the close held a block."""
 
 from __future__ import annotations
 
 import numpy as np
+
+
+CLOSE_BELOW = 0.06  # a commanded gripper width below this (m), from above it, is a close command
+
+
+def _close_attempt(env, step: int) -> dict:
+    """Where the jaws were, relative to the nearest block on the table, when a close was commanded."""
+    T = env.tcp_matrix()
+    blocks = env.task.table_blocks()
+    if not blocks:
+        return {"step": step, "block": None}
+    d = [np.linalg.norm(env.body_pos(b)[:2] - T[:2, 3]) for b in blocks]
+    b = blocks[int(np.argmin(d))]
+    local = T[:3, :3].T @ (env.body_pos(b) - T[:3, 3])
+    q = env.body_quat(b)
+    block_yaw = 2.0 * np.arctan2(q[3], q[0])
+    tool_yaw = np.arctan2(T[1, 0], T[0, 0])
+    off = (tool_yaw - block_yaw + np.pi / 4) % (np.pi / 2) - np.pi / 4
+    return {"step": step, "block": b, "offset_mm": (local * 1000).round(1).tolist(),
+            "yaw_off_deg": round(float(np.degrees(off)), 1)}
 
 
 def trace(env, policy, seed: int) -> dict:
@@ -15,10 +37,14 @@ def trace(env, policy, seed: int) -> dict:
     from sage_jax.sim.evaluate_lib import run_trial
     from sage_jax.sim.tasks import push_buttons as pb
 
-    tcps = []
+    tcps, closes = [], []
     step = env.step
+    sorting = env.task.name == "sort_blocks"
 
     def logged(action):
+        closing = sorting and action[6] < CLOSE_BELOW <= env.arm.target_width and env.attached is None
+        if closing:
+            closes.append(_close_attempt(env, len(tcps)))
         res = step(action)
         tcps.append(env.tcp_pose()[:3].copy())
         return res
@@ -36,6 +62,12 @@ def trace(env, policy, seed: int) -> dict:
         return row
     tcps = np.asarray(tcps)
     row.update(lowest_height_m=float(tcps[:, 2].min()), final_tcp=tcps[-1].round(4).tolist())
+    if sorting:
+        grasps = [(int(at), str(what)) for kind, what, at in env.task.events if kind == "grasp"]
+        for i, c in enumerate(closes):
+            until = closes[i + 1]["step"] if i + 1 < len(closes) else len(tcps)
+            c["held"] = next((w for at, w in grasps if c["step"] <= at <= until), None)
+        row["closes"] = closes
     if env.task.name != "push_buttons":
         return row
     first = env.task.positions[pb.ORDER[0]]

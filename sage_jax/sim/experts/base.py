@@ -33,6 +33,7 @@ class Waypoint:
     yaw: float | None = None  # tool yaw about base z (None: keep)
     pause: int = 0  # control steps to hold after arriving
     tag: str = ""  # e.g. "grasp" (the close command), logged in expert.events
+    carries: bool = False  # the segment moves a held object: if nothing is held at its start, plan anew
 
 
 class WaypointExpert:
@@ -67,6 +68,8 @@ class WaypointExpert:
         self.width = env.gripper_width()
         self._pause_left: int | None = None
         self.events: list[tuple[str, int]] = []
+        self.segment_index = -1  # how many segments have started, minus one
+        self.next_tag = ""  # the tag of the segment queued after the one that started last
 
     def _ensure_episode(self) -> None:
         """Start over when the environment was reset since the last action."""
@@ -86,10 +89,10 @@ class WaypointExpert:
         return int(self.rng.integers(1, most + 1)) if self.rng.random() < p else 0
 
     def go(self, pos, width: float | None = None, speed: float = 0.2, yaw: float | None = None,
-           pause: int = 0, tag: str = "") -> None:
+           pause: int = 0, tag: str = "", carries: bool = False) -> None:
         last_width = self.queue[-1].width if self.queue else self.width
         self.queue.append(Waypoint(np.asarray(pos, np.float64), last_width if width is None else width,
-                                   self.speed(speed), yaw, pause, tag))
+                                   self.speed(speed), yaw, pause, tag, carries))
 
     def plan(self) -> None:
         raise NotImplementedError
@@ -98,12 +101,16 @@ class WaypointExpert:
     def act(self, obs=None) -> np.ndarray:
         """The next action float32[7]: absolute TCP xyz, axis-angle, gripper width."""
         self._ensure_episode()
+        if self.queue and self._pause_left is None and self.queue[0].carries and self.env.attached is None:
+            self.queue.clear()  # the grasp before it missed (or the object was lost): try again
         if not self.queue:
             self.plan()
         dt = 1.0 / self.env.fps
         if self.queue:
             wp = self.queue[0]
             if self._pause_left is None:  # segment start
+                self.segment_index += 1
+                self.next_tag = self.queue[1].tag if len(self.queue) > 1 else ""
                 if wp.tag:
                     self.events.append((wp.tag, self.env.step_count))
                 self.width = wp.width

@@ -53,9 +53,10 @@ class SortBlocksExpert(WaypointExpert):
         task = self.env.task
         drop = task.bin_xy + self.jitter(0.02)
         h = float(self.rng.uniform(0.13, 0.16))
-        self.go(np.r_[drop, h], CLOSED, 0.16, yaw=float(self.rng.uniform(-0.3, 0.3)))
-        self.go(np.r_[drop, sb.BIN_HEIGHT + 0.05], CLOSED, 0.08, pause=self.maybe_pause(0.3, 2))
-        self.go(np.r_[drop, sb.BIN_HEIGHT + 0.05], OPEN, 0.05, pause=int(self.rng.integers(2, 4)), tag="release")
+        self.go(np.r_[drop, h], CLOSED, 0.16, yaw=float(self.rng.uniform(-0.3, 0.3)), carries=True)
+        self.go(np.r_[drop, sb.BIN_HEIGHT + 0.05], CLOSED, 0.08, pause=self.maybe_pause(0.3, 2), carries=True)
+        self.go(np.r_[drop, sb.BIN_HEIGHT + 0.05], OPEN, 0.05, pause=int(self.rng.integers(2, 4)), tag="release",
+                carries=True)
         self.go(np.r_[drop, h], OPEN, 0.1, pause=self.maybe_pause(0.4, 3))
 
     def stage_labels(self, stages: np.ndarray) -> np.ndarray:

@@ -47,7 +47,8 @@ ENDLESS_MIN_EACH = 2
 class SortBlocks(Task):
     name = "sort_blocks"
     stage_names = ("red_1", "blue_1", "red_2", "blue_2")
-    version = 2  # 2: the tighter patch and yaw range became the default layout
+    version = 3  # 2: the tighter patch and yaw range became the default layout; 3: the expert retries a
+    # missed grasp at once (it used to carry the empty gripper to the bin first)
 
     def __init__(self, variant):
         super().__init__(variant)
