@@ -1,13 +1,14 @@
 """Where a policy went: replay closed-loop trials and report, per trial, how many frames the policy spent
 in each predicted stage, the task's events (grasps, drops, placements, presses, with their steps), the
-lowest and the final TCP position, and on push_buttons the closest approach to the first button
-(distance in the table plane, and the TCP height there). A diagnosis for a checkpoint whose success
+lowest and the final TCP position, on push_buttons the closest approach to the first button
+(distance in the table plane, and the TCP height there), and on sort_blocks every close of the gripper
+(the nearest block's offset from the jaws, the yaw between them, and whether it held). A diagnosis for a checkpoint whose success
 table says only "0/3 stages".
 
     python launch/trial_trace.py --checkpoint runs/pb_sage --seeds 0:6 [--task sort_blocks] [--step N] --out trace.json
 
---seeds are scene seeds; `sage_jax.evaluate`'s trial i uses scene seed evaluation_seed(--seed, i)
-(listed per trial in its results.json).
+--seeds are scene seeds, START:STOP or a comma-separated list; `sage_jax.evaluate`'s trial i uses scene
+seed evaluation_seed(--seed, i) (listed per trial in its results.json).
 """
 
 from __future__ import annotations
@@ -20,7 +21,7 @@ FLAGS = flags.FLAGS
 flags.DEFINE_string("checkpoint", None, "Checkpoint directory.", required=True)
 flags.DEFINE_integer("step", None, "Checkpoint step (default: the latest).")
 flags.DEFINE_string("task", "push_buttons", "task[:variant], e.g. push_buttons or sort_blocks:distracting.")
-flags.DEFINE_string("seeds", "0:6", "Trial scene seeds, START:STOP.")
+flags.DEFINE_string("seeds", "0:6", "Trial scene seeds: START:STOP, or a comma-separated list.")
 flags.DEFINE_string("out", "trial_trace.json", "Output JSON.")
 flags.DEFINE_float("guidance_scale", None, "Classifier-free guidance w (default: the checkpoint's).")
 
@@ -31,12 +32,19 @@ def main(argv):
     from sage_jax.sim import make_env
     from sage_jax.sim.trial_trace import trace
 
-    start, stop = (int(x) for x in FLAGS.seeds.split(":"))
+    try:
+        if ":" in FLAGS.seeds:
+            start, stop = (int(x) for x in FLAGS.seeds.split(":"))
+            seeds = list(range(start, stop))
+        else:
+            seeds = [int(x) for x in FLAGS.seeds.split(",")]
+    except ValueError:
+        raise app.UsageError(f"--seeds={FLAGS.seeds!r}: expected START:STOP or a comma-separated list of integers")
     policy = Policy.load(FLAGS.checkpoint, step=FLAGS.step, guidance_scale=FLAGS.guidance_scale)
     env = make_env(FLAGS.task, image_size=int(next(iter(policy.spec.cameras.values()))[0]))
     rows = []
     try:
-        for seed in range(start, stop):
+        for seed in seeds:
             rows.append(trace(env, policy, seed))
             print(json.dumps(rows[-1]), flush=True)
     finally:
