@@ -83,12 +83,13 @@ class NearMiss:
     cloth that stopped short of the water. A state estimator trained only on successful attempts has
     never seen one, and takes it for the success it resembles (measured on push_buttons: the estimate
     moved on after a dip 31 mm off the first button; on wipe_dish: it switched to wiping with a dry
-    cloth). Here each tagged attempt of the expert (a press, a grasp, a dip) misses with probability
-    ``rate`` (``tags``: which kinds of attempt; all by default): from the start of the segment before it (the descent) to the end of the segment after it
-    (the rise), the executed TCP target is offset as `NEAR_MISS` says, building up over
-    `NEAR_MISS_RAMP` steps, then released at once. The recorded actions stay the expert's, aimed at
-    the target, and the stage labels stay on the stage whose attempt failed. The expert plans from the
-    simulator's state, so it sees the miss and tries again.
+    cloth). Here each tagged attempt of the expert (a press, a grasp, a dip; ``tags`` picks which
+    kinds, all by default) misses with probability ``rate``: from the start of the segment before it
+    (the descent) to the end of the segment after it (the rise), the executed TCP target is offset as
+    `NEAR_MISS` says, building up over `NEAR_MISS_RAMP` steps, then released at once. The recorded
+    actions stay the expert's, aimed at the target, and the stage labels stay on the stage whose attempt
+    failed. The expert plans from the simulator's state, so it sees the miss and tries again. With
+    `ActionPerturbation` as well, its offset adds to the miss's and may now and then cancel part of it.
     """
 
     def __init__(self, rate: float, seed: int, tags=tuple(NEAR_MISS)):

@@ -1,4 +1,6 @@
-"""Expert for sort_blocks: grasp a block of the next colour, drop it into the bin, repeat.
+"""Expert for sort_blocks: grasp a block of the next colour, drop it into the bin, repeat. A grasp
+that missed (`sage_jax.sim.perturb.NearMiss`) is retried at once: the moves to the bin carry the block,
+and one that starts with nothing held makes the expert plan anew.
 
 Stage boundaries (the paper's ablation): ``post_placement`` switches the label when the
 block drops into the bin (the simulator's own stage); ``pre_grasp`` switches it when the
