@@ -122,6 +122,11 @@ class SimEnv:
     def yaw_quat(self, yaw: float) -> np.ndarray:
         return np.array([np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)])
 
+    def body_yaw(self, name: str) -> float:
+        """The yaw about z of a mocap body turned only about z (the inverse of `yaw_quat`)."""
+        q = self.body_quat(name)
+        return float(2.0 * np.arctan2(q[3], q[0]))
+
     # ------------------------------------------------------------------ episode
     def reset(self, seed: int | None = None) -> dict:
         if seed is None:

@@ -24,8 +24,7 @@ def _close_attempt(env, step: int) -> dict:
     d = [np.linalg.norm(env.body_pos(b)[:2] - T[:2, 3]) for b in blocks]
     b = blocks[int(np.argmin(d))]
     local = T[:3, :3].T @ (env.body_pos(b) - T[:3, 3])
-    q = env.body_quat(b)
-    block_yaw = 2.0 * np.arctan2(q[3], q[0])
+    block_yaw = env.body_yaw(b)
     tool_yaw = np.arctan2(T[1, 0], T[0, 0])
     off = (tool_yaw - block_yaw + np.pi / 4) % (np.pi / 2) - np.pi / 4
     return {"step": step, "block": b, "offset_mm": (local * 1000).round(1).tolist(),

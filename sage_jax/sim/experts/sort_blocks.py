@@ -37,8 +37,7 @@ class SortBlocksExpert(WaypointExpert):
         pick = order[0] if self.rng.random() < 0.7 or len(order) == 1 else order[1]
         b = candidates[int(pick)]
         p = self.env.body_pos(b)
-        q = self.env.body_quat(b)
-        block_yaw = 2.0 * np.arctan2(q[3], q[0])
+        block_yaw = self.env.body_yaw(b)
         # grasp across two faces: the tool yaw closest to the current one among block_yaw + k*pi/2
         k = np.round((self.yaw - block_yaw) / (np.pi / 2))
         yaw = float(block_yaw + k * np.pi / 2 + self.rng.uniform(-0.06, 0.06))

@@ -20,8 +20,7 @@ class WipeDishExpert(WaypointExpert):
             return
         if not task.held:
             p = self.env.body_pos("cloth")
-            q = self.env.body_quat("cloth")
-            yaw = float(2.0 * np.arctan2(q[3], q[0]) + self.rng.uniform(-0.08, 0.08))
+            yaw = self.env.body_yaw("cloth") + float(self.rng.uniform(-0.08, 0.08))
             hover = float(self.rng.uniform(0.10, 0.13))
             xy = p[:2] + self.jitter(0.005)
             self.go(np.r_[p[:2] + self.jitter(0.015), hover], OPEN, 0.16, yaw=yaw, pause=self.maybe_pause())
