@@ -8,7 +8,9 @@ for a checkpoint whose success table says only "0/3 stages".
     python launch/trial_trace.py --checkpoint runs/pb_sage --seeds 0:6 [--task sort_blocks] [--step N] --out trace.json
 
 --seeds are scene seeds, START:STOP or a comma-separated list; `sage_jax.evaluate`'s trial i uses scene
-seed evaluation_seed(--seed, i) (listed per trial in its results.json).
+seed evaluation_seed(--seed, i) (listed per trial in its results.json). A trial's sampling noise is keyed
+by its scene seed, so with the same checkpoint, step and guidance a traced trial is the evaluated one
+(evaluations made before this keying, 2026-12-14 and earlier, drew their noise in sequence and do not replay).
 """
 
 from __future__ import annotations

@@ -36,7 +36,8 @@ class Policy:
         self.model, self.params, self.transform, self.spec = model, params, transform, spec
         self.sampling, self.schedule, self.config = sampling, schedule, dict(config)
         self.checkpoint_step = checkpoint_step
-        self._rng = jax.random.PRNGKey(seed)
+        self._seed_key = jax.random.PRNGKey(seed)
+        self._rng = self._seed_key
         self._calls = 0
         self._compile()
         self.reset()
@@ -107,8 +108,17 @@ class Policy:
         self.compile_seconds = time.perf_counter() - t0
 
     # ------------------------------------------------------------------ acting
-    def reset(self) -> None:
+    def reset(self, seed: int | None = None) -> None:
+        """Start an episode: the stage estimate from its initial carry.
+
+        With ``seed``, the diffusion noise of the episode's chunks is keyed by (the policy's seed, ``seed``)
+        alone, so the episode replays the same whatever ran before it (`sim.evaluate_lib.run_trial` passes the
+        trial's scene seed). Without, the noise stream continues from the last episode.
+        """
         self._carry = initial_carry(self.model)
+        if seed is not None:
+            self._rng = jax.random.fold_in(self._seed_key, int(seed) & 0xFFFFFFFF)
+            self._calls = 0
 
     def _observation(self, observation: Mapping):
         if "rgb" not in observation or "proprio" not in observation:

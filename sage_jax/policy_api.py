@@ -64,8 +64,9 @@ class PolicyOutput:
 class PolicyLike(Protocol):
     spec: PolicySpec
 
-    def reset(self) -> None:
-        """Forget the observation history and the stage estimate (start of an episode)."""
+    def reset(self, seed: int | None = None) -> None:
+        """Forget the observation history and the stage estimate (start of an episode). With ``seed``,
+        the episode's sampling randomness depends on it alone, not on the episodes before."""
 
     def step(self, observation: Mapping, *, sample_chunk: bool, inject_stage: int | None = None) -> PolicyOutput:
         """Advance the stage estimate with this observation; sample an action chunk if asked.

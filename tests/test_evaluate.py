@@ -167,3 +167,36 @@ def test_evaluate_overrides_guidance_and_denoising_steps(tmp_path):
     r = subprocess.run([sys.executable, "-m", "sage_jax.evaluate", "--checkpoint", str(fixture), "--task",
                         "push_buttons", "--guidance_scale=-1"], capture_output=True, text=True)
     assert r.returncode != 0 and "--guidance_scale" in r.stderr
+
+
+def test_a_trial_replays_alone_as_it_ran_in_an_evaluation():
+    """Each trial's diffusion noise is keyed by its scene seed, so trial 2 of an evaluation, run alone (as
+    trial_trace replays it), takes the same actions and stage estimates; without a seed, reset() would
+    continue the noise stream and the replay would differ."""
+    from pathlib import Path
+
+    from sage_jax.policy import Policy
+    from sage_jax.sim.evaluate_lib import evaluation_seed, run_trial
+
+    fixture = Path(__file__).resolve().parents[1] / "tests" / "fixtures" / "push_buttons_scene0"
+    policy = Policy.load(str(fixture), inference_steps=2)
+    env = make_env("push_buttons", image_size=int(policy.spec.cameras["camera0"][0]))
+    seeds = [evaluation_seed(0, i) for i in range(2)]
+    actions = []
+    step = env.step
+    env.step = lambda a: (actions.append(np.array(a)), step(a))[1]
+    try:
+        in_sequence = [run_trial(env, policy, s, max_steps=20) for s in seeds][-1]
+        ran = np.stack(actions[-len(in_sequence["stage_probs"]):])
+        actions.clear()
+        alone = run_trial(env, Policy.load(str(fixture), inference_steps=2), seeds[1], max_steps=20)
+        np.testing.assert_array_equal(np.stack(actions), ran)
+        np.testing.assert_array_equal(alone["stage_probs"], in_sequence["stage_probs"])
+        actions.clear()
+        policy.reset()  # no seed: the noise goes on from the last chunk, so the same scene acts otherwise
+        obs = env.reset(seed=seeds[1])
+        chunk = policy.step(obs, sample_chunk=True).action_chunk
+        assert not np.allclose(chunk[0], ran[0])
+    finally:
+        env.step = step
+        env.close()

@@ -46,7 +46,7 @@ class ButtonsOraclePolicy:
         self.calls = []  # (sample_chunk, inject_stage)
         self.armed = False
 
-    def reset(self) -> None:
+    def reset(self, seed: int | None = None) -> None:
         self.rot = None
         self.steps = 0  # fault injections count from the end of the warm-up (its reset())
         self.chunks = 0
@@ -171,9 +171,9 @@ class ProbePolicy:
                                           image_hw=hw, stage_names=real.spec.stage_names, task=real.spec.task,
                                           **oracle_kw)
 
-    def reset(self) -> None:
-        self.real.reset()
-        self.oracle.reset()
+    def reset(self, seed: int | None = None) -> None:
+        self.real.reset(seed)
+        self.oracle.reset(seed)
 
     def step(self, observation, *, sample_chunk, inject_stage=None):
         out = self.real.step(observation, sample_chunk=sample_chunk, inject_stage=inject_stage)

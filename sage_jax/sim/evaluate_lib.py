@@ -3,7 +3,8 @@
     from sage_jax.sim.evaluate_lib import evaluate
     summary = evaluate(policy, "push_buttons:distracting", trials=20, out="runs/eval")
 
-Per trial: reset the scene from the trial's seed, ``policy.reset()``, then every step
+Per trial: reset the scene and ``policy.reset(seed=...)`` from the trial's seed (so a trial replays alone,
+as `trial_trace` does), then every step
 ``policy.step(obs, sample_chunk=...)``; a chunk is requested every ``spec.n_action_steps``
 steps and executed row by row. Writes ``results.md`` and ``results.json`` (per-stage
 cumulative success: success at stage i = share of trials that completed stages 1..i in
@@ -101,7 +102,7 @@ def run_trial(env, policy, seed: int, max_steps: int, inject: Sequence[int] | No
     n_act = max(1, int(spec.n_action_steps))
     obs = env.reset(seed=seed)
     env.task.strict = inject is None
-    policy.reset()
+    policy.reset(seed=seed)  # the trial's chunks depend on its seed alone: a trial replays by itself
     probs, truth, frames = [], [], []
     chunk, idx = None, 0
     t0 = time.time()

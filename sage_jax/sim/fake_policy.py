@@ -21,7 +21,7 @@ class ExpertPolicy:
         self.spec = spec or env.spec.as_policy_spec(n_action_steps=n_action_steps)
         self.injected: list[int | None] = []
 
-    def reset(self) -> None:
+    def reset(self, seed: int | None = None) -> None:
         self.injected = []
 
     def step(self, observation, *, sample_chunk: bool, inject_stage: int | None = None) -> PolicyOutput:
