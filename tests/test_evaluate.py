@@ -192,7 +192,6 @@ def test_a_trial_replays_alone_as_it_ran_in_an_evaluation():
         alone = run_trial(env, Policy.load(str(fixture), inference_steps=2), seeds[1], max_steps=20)
         np.testing.assert_array_equal(np.stack(actions), ran)
         np.testing.assert_array_equal(alone["stage_probs"], in_sequence["stage_probs"])
-        actions.clear()
         policy.reset()  # no seed: the noise goes on from the last chunk, so the same scene acts otherwise
         obs = env.reset(seed=seeds[1])
         chunk = policy.step(obs, sample_chunk=True).action_chunk
