@@ -38,6 +38,11 @@ def get_config(arg=None):
     # neither has solved push_buttons at this size yet (RESULTS.md). configs/sim_gpu.py keeps Diffusion
     # Policy's ε. Sampling and the guidance run in ε either way (diffusion.epsilon_from_output).
     c.diffusion.prediction_type = "sample"
+    # The encoder learns from the 2 frames of each sample's last e_t; the window's 3 earlier frames are
+    # encoded as constants of the backward pass (sage_jax.training.step.encode_window). The encoder's
+    # backward pass over all 5 frames was most of a SAGE step here: 6000 steps took 46-53 minutes alone
+    # on the 2 cores, over the 45-minute budget of a run (launch/bench_sim_train.py, RESULTS.md).
+    c.train.vision_grad_frames = 2
     c.train.batch_size = 32
     c.train.steps = 6000
     c.train.lr = 3e-4

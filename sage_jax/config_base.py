@@ -90,6 +90,10 @@ def default_config() -> ml_collections.ConfigDict:
     c.train.scheduled_sampling_max = 0.5  # final probability of feeding the model's own previous estimate
     c.train.scheduled_sampling_ramp = 0.3  # fraction of training over which it ramps up from 0
     c.train.diffusion_frames = 1  # last window frames that get the diffusion loss
+    # the vision encoder learns from the last N frames of each window sample (the n_obs_steps frames of
+    # the last e_t, say) and encodes the earlier ones as constants of the backward pass; 0 = every frame.
+    # The losses are the same; a SAGE step on a CPU is mostly the encoder's backward (sage_jax.training.step)
+    c.train.vision_grad_frames = 0
     # stale previous stage: with this probability a window's previous-stage input is the label of
     # 1..stage_prev_lag_frames frames further back (teaches catching up after a missed transition)
     c.train.stage_prev_lag_prob = 0.0

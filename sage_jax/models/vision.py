@@ -49,7 +49,10 @@ class BasicBlock(nn.Module):
         y = nn.Conv(self.features, (3, 3), padding=1, use_bias=False, conv_general_dilated=conv)(y)
         y = nn.GroupNorm(num_groups=_groups(self.features))(checkpoint_name(y, CONV_OUTPUT))
         if residual.shape != y.shape:
-            residual = nn.Conv(self.features, (1, 1), (self.stride, self.stride), use_bias=False)(residual)
+            # padding 0 is 1x1's "SAME"; explicit, so that `conv2d` takes it (XLA's kernel gradient of this
+            # strided 1x1 was 2x slower on 160 frames of 32 x 32 x 16). float32 under any matmul_dtype, as before.
+            residual = nn.Conv(self.features, (1, 1), (self.stride, self.stride), padding=0, use_bias=False,
+                               conv_general_dilated=conv2d)(residual)
             residual = nn.GroupNorm(num_groups=_groups(self.features))(checkpoint_name(residual, CONV_OUTPUT))
         return nn.relu(y + residual)
 

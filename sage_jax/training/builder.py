@@ -78,7 +78,8 @@ def loss_config_from(config) -> LossConfig:
                       state_input=str(t.state_input), scheduled_sampling_max=float(t.scheduled_sampling_max),
                       scheduled_sampling_ramp_steps=max(1, int(t.scheduled_sampling_ramp * t.steps)),
                       ema_power=float(t.ema_power), ema_max=float(t.ema_max),
-                      prediction_type=diffusion.prediction_type_of(config.diffusion))
+                      prediction_type=diffusion.prediction_type_of(config.diffusion),
+                      vision_grad_frames=int(t.vision_grad_frames))
 
 
 def select_episodes(dataset: Dataset, config) -> list[int]:

@@ -36,7 +36,8 @@ RESUMABLE_CHANGES = ("train.steps", "train.log_every", "train.checkpoint_every",
 
 # Config keys added after runs were made, with the value those runs had (so they still resume).
 ADDED_KEYS = {"data.action_frame": "absolute", "model.matmul_dtype": "float32", "model.vision.remat": False,
-              "train.ema": True, "train.stage_prev_lag_prob": 0.0, "train.stage_prev_lag_frames": 5}
+              "train.ema": True, "train.stage_prev_lag_prob": 0.0, "train.stage_prev_lag_frames": 5,
+              "train.vision_grad_frames": 0}
 
 
 class NonFiniteLossError(RuntimeError):

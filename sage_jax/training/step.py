@@ -4,6 +4,11 @@ Per window: the vision encoder runs batched over every frame, the state transiti
 scanned over the L window frames (teacher forcing or scheduled sampling), and the
 noise predictor is trained on the last ``diffusion_frames`` frames, conditioned on m_t,
 or on e_t with probability p_drop (classifier-free guidance training).
+
+With ``vision_grad_frames`` = k > 0 the encoder's gradient comes from the last k frames of each
+sample only (`encode_window`): the earlier frames are encoded with the same weights, but as constants
+of the backward pass, like truncated backpropagation through time. The losses are unchanged; on a CPU
+the encoder's backward pass is most of a SAGE step (configs/sim_cpu.py).
 """
 
 from __future__ import annotations
@@ -33,10 +38,14 @@ class LossConfig:
     ema_power: float = 0.75
     ema_max: float = 0.9999
     prediction_type: str = "epsilon"  # the denoiser's target: 'epsilon' (noise) or 'sample' (x0)
+    vision_grad_frames: int = 0  # last frames of a sample whose images train the encoder (0 = all)
 
     def __post_init__(self):
         if self.state_input not in ("scheduled_sampling", "teacher_forcing"):
             raise ValueError(f"train.state_input={self.state_input!r}: expected 'scheduled_sampling' or 'teacher_forcing'")
+        if self.vision_grad_frames < 0:
+            raise ValueError(f"train.vision_grad_frames={self.vision_grad_frames}: expected 0 (every frame) or a "
+                             f"number of last frames >= 1")
 
 
 def prepare_images(batch_images, rng, crop: int, train: bool):
@@ -45,6 +54,25 @@ def prepare_images(batch_images, rng, crop: int, train: bool):
         img = image_ops.to_float(img)
         out[cam] = image_ops.random_crop(jax.random.fold_in(rng, i), img, crop) if train else image_ops.center_crop(img, crop)
     return out
+
+
+def encode_window(model: SAGE, params, images, proprio, grad_frames: int = 0):
+    """`encode_frames` over a sample's frames [B, F, ...] -> [B, F, F_frame], the encoder's gradient taken
+    through the last ``grad_frames`` frames only (0 or >= F: through all).
+
+    The earlier frames go through a second call of the encoder with ``stop_gradient`` weights, so the
+    backward pass has only the last frames' convolutions to differentiate (one call with a
+    ``stop_gradient`` on part of its output would still run the backward over every image). Their
+    features, and everything downstream of them (the state recurrence, its losses), are unchanged.
+    """
+    f = proprio.shape[1]
+    if grad_frames <= 0 or grad_frames >= f:
+        return encode_frames(model, params, images, proprio)
+    cut = f - grad_frames
+    early = encode_frames(model, jax.lax.stop_gradient(params), {c: v[:, :cut] for c, v in images.items()},
+                          proprio[:, :cut])
+    late = encode_frames(model, params, {c: v[:, cut:] for c, v in images.items()}, proprio[:, cut:])
+    return jnp.concatenate([early, late], axis=1)
 
 
 def scheduled_sampling_prob(step, cfg: LossConfig):
@@ -59,7 +87,7 @@ def compute_loss(params, batch, rng, step, *, model: SAGE, schedule: diffusion.S
     spec = model.spec
     k_crop, k_ss, k_drop, k_noise, k_t = jax.random.split(rng, 5)
     images = prepare_images(batch["images"], k_crop, cfg.crop, train)
-    frames = encode_frames(model, params, images, batch["proprio"])
+    frames = encode_window(model, params, images, batch["proprio"], cfg.vision_grad_frames if train else 0)
     e = stack_observation_steps(frames, spec.n_obs_steps)  # [B, L, D]
     b, length, d = e.shape
     n_diff = batch["action"].shape[1]
