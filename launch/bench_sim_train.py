@@ -29,7 +29,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-PROPRIO_DIM = ACTION_DIM = 10  # 3 + 6 (rot6d) + 1
+STORED_DIM = 7  # push_buttons' proprio and action: xyz, axis-angle, gripper (10-D in the model, rot6d)
 NUM_STAGES = 3
 IMAGE = 64
 RUN_STEPS = 6000
@@ -54,26 +54,22 @@ def variant_config(name: str):
 
 
 def build_step(config):
+    import types
+
     import jax
     import jax.numpy as jnp
     import numpy as np
     from sage_jax.models import diffusion
-    from sage_jax.models.sage import SAGE, ModelSpec, init_params
+    from sage_jax.models.sage import SAGE, init_params
     from sage_jax.training import builder
     from sage_jax.training.optimizer import make_optimizer
     from sage_jax.training.state import create_train_state
     from sage_jax.training.step import make_train_step
 
-    m = config.model
-    spec = ModelSpec(cameras=("camera0",), proprio_dim=PROPRIO_DIM, action_dim=ACTION_DIM, num_stages=NUM_STAGES,
-                     n_obs_steps=m.n_obs_steps, horizon=m.horizon, use_state=bool(m.use_state),
-                     vision_widths=tuple(m.vision.widths), vision_blocks=tuple(m.vision.blocks),
-                     stem_kernel=m.vision.stem_kernel, stem_stride=m.vision.stem_stride,
-                     stem_pool=m.vision.stem_pool, num_keypoints=m.vision.num_keypoints,
-                     vision_feature_dim=m.vision.feature_dim, state_hidden_dim=m.state.hidden_dim,
-                     lambda1=m.state.lambda1, down_dims=tuple(m.unet.down_dims), kernel_size=m.unet.kernel_size,
-                     n_groups=m.unet.n_groups, step_embed_dim=m.unet.step_embed_dim, matmul_dtype=m.matmul_dtype,
-                     vision_remat=bool(m.vision.remat))
+    # the model training builds, from a stand-in for a push_buttons dataset's spec
+    dataset = types.SimpleNamespace(root="(bench: push_buttons shapes)", cameras={"camera0": (IMAGE, IMAGE, 3)},
+                                    proprio_dim=STORED_DIM, action_dim=STORED_DIM, num_stages=NUM_STAGES)
+    spec = builder.model_spec_from_config(config, dataset)
     model = SAGE(spec)
     tx = make_optimizer(config.train)
     init = lambda r: create_train_state(init_params(model, r, {"camera0": (IMAGE, IMAGE, 3)}), tx,  # noqa: E731
@@ -84,8 +80,8 @@ def build_step(config):
     frames = window + spec.n_obs_steps - 1
     rng = np.random.default_rng(0)
     batch = {"images": {"camera0": jnp.asarray(rng.integers(0, 255, (b, frames, IMAGE, IMAGE, 3), dtype=np.uint8))},
-             "proprio": jnp.asarray(rng.uniform(-1, 1, (b, frames, PROPRIO_DIM)).astype(np.float32)),
-             "action": jnp.asarray(rng.uniform(-1, 1, (b, 1, spec.horizon, ACTION_DIM)).astype(np.float32)),
+             "proprio": jnp.asarray(rng.uniform(-1, 1, (b, frames, spec.proprio_dim)).astype(np.float32)),
+             "action": jnp.asarray(rng.uniform(-1, 1, (b, 1, spec.horizon, spec.action_dim)).astype(np.float32)),
              "stage": jnp.asarray(np.eye(NUM_STAGES, dtype=np.float32)[rng.integers(0, NUM_STAGES, (b, window))]),
              "stage_prev": jnp.asarray(np.eye(NUM_STAGES, dtype=np.float32)[rng.integers(0, NUM_STAGES, b)])}
     step = jax.jit(make_train_step(model, diffusion.make_schedule(int(config.diffusion.train_timesteps)), tx,
