@@ -42,18 +42,15 @@ def load_config(arg):
 
 
 def build(config, use_state: bool):
-    from sage_jax.models.sage import SAGE, ModelSpec
-    m = config.model
-    spec = ModelSpec(cameras=("camera0",), proprio_dim=7, action_dim=7, num_stages=3, n_obs_steps=m.n_obs_steps,
-                     horizon=m.horizon, use_state=use_state, vision_widths=tuple(m.vision.widths),
-                     vision_blocks=tuple(m.vision.blocks), stem_kernel=m.vision.stem_kernel,
-                     stem_stride=m.vision.stem_stride, stem_pool=m.vision.stem_pool,
-                     num_keypoints=m.vision.num_keypoints, vision_feature_dim=m.vision.feature_dim,
-                     state_hidden_dim=m.state.hidden_dim, lambda1=m.state.lambda1,
-                     down_dims=tuple(m.unet.down_dims), kernel_size=m.unet.kernel_size,
-                     step_embed_dim=m.unet.step_embed_dim, matmul_dtype=m.matmul_dtype,
-                     vision_remat=bool(m.vision.remat))
-    return SAGE(spec)
+    """The model sage_jax.train builds from CONFIG, for a stand-in of a dataset of the reference shapes
+    (one 96 x 96 camera, 7-D state and action, 3 stages)."""
+    import types
+    from sage_jax.models.sage import SAGE
+    from sage_jax.training import builder
+    config.model.use_state = bool(use_state)
+    dataset = types.SimpleNamespace(root="(bench: reference shapes)", cameras={"camera0": (96, 96, 3)},
+                                    proprio_dim=7, action_dim=7, num_stages=3)
+    return SAGE(builder.model_spec_from_config(config, dataset))
 
 
 def param_counts(params) -> dict:

@@ -38,6 +38,29 @@ def kept_notes(path) -> list[str]:
     return lines[lines.index(NOTES_MARK):] if NOTES_MARK in lines else []
 
 
+def demonstrations(out) -> list[str]:
+    """A table of each task's collected dataset: what it was recorded on, its size, and the collection flags
+    (from the dataset's manifest.json; [] when no dataset was collected yet)."""
+    rows = []
+    for task in ("push_buttons", "sort_blocks", "wipe_dish"):
+        p = Path(out) / "data" / task / "manifest.json"
+        if not p.exists():
+            continue
+        m = json.loads(p.read_text())
+        meta = m.get("metadata") or {}
+        source = m.get("task", task) + (f":{meta['variant']}" if meta.get("variant") else "")
+        eps = m.get("episodes") or []
+        frames = sum(int(e.get("length", 0)) for e in eps)
+        rows.append(f"| {task} | {source} | {len(eps)} | {frames:,} | {float(meta.get('perturb', 0)):g} "
+                    f"| {float(meta.get('near_miss', 0)):g} |")
+    if not rows:
+        return []
+    return ["## Demonstrations", "", "Scripted expert (`sage_jax.collect`); perturb: the scale in metres of the "
+            "DART-style disturbances, near_miss: the probability per press, grasp or dip of a missed attempt "
+            "that is retried.", "", "| task | recorded on | episodes | frames | perturb | near_miss |",
+            "|---|---|---|---|---|---|", *rows, ""]
+
+
 def shown_when_missing(label: str) -> bool:
     """Rows shown as "not run" when their results are missing (the w = 0 ablation row is left out instead)."""
     return "w = 0" not in label
@@ -49,6 +72,7 @@ def main(out, keep_notes=None):
     lines = ["# Simulation results (launch/paper_table.sh)", "",
              "Per-stage cumulative success: the share of trials that completed stages 1..i in order "
              "(20 trials per cell unless noted).", ""]
+    lines += demonstrations(out)
     for task in ("push_buttons", "sort_blocks", "wipe_dish"):
         for variant in ("standard", "distracting"):
             rows = [(label, load(out / "eval" / f"{task}_{m}_{variant}")) for m, label in METHODS]

@@ -2,9 +2,15 @@
 # The paper's simulation tables: for push_buttons, sort_blocks and wipe_dish, collect 150 demonstrations,
 # train SAGE and the Diffusion Policy baseline (model.use_state=False) with configs/sim_cpu.py, evaluate 20
 # trials on the standard and the distracting variant, run the endless sort_blocks protocol (3 trials), and
-# write RESULTS.md. SAGE is evaluated with its trained guidance scale and again with guidance off (w = 0). It takes hours on a CPU, so every step is skipped when its result exists: rerun the same
-# command to continue where it stopped. It prints where it stands before each step.
+# write RESULTS.md. SAGE is evaluated with its trained guidance scale and again with guidance off (w = 0). It
+# takes hours on a CPU, so every step is skipped when its result exists: rerun the same command to continue
+# where it stopped. It prints where it stands before each step.
 #   bash launch/paper_table.sh [OUT]        (default results/paper; CONFIG=configs/sim_gpu.py on a GPU)
+#   METHODS=sage bash launch/paper_table.sh (SAGE on every task first; the baseline in a later sitting)
+# The demonstrations are made the way RESULTS.md's readings found best for SAGE: DART-style disturbances
+# (PERTURB=0.03), near misses that are retried (NEAR_MISS=0.1), and push_buttons recorded on its clutter
+# variant (extra buttons in colours the distracting variant does not use). PERTURB=0 NEAR_MISS=0
+# TRAIN_VARIANTS= gives the clean demonstrations of the earlier tables.
 # Collect into a new OUT after the tasks or experts change: a dataset directory is appended to, not replaced.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -18,12 +24,14 @@ EPISODES=${EPISODES:-150}
 TRIALS=${TRIALS:-20}
 TASKS=${TASKS:-"push_buttons sort_blocks wipe_dish"}
 # DART-style disturbances of the expert's executed TCP targets, in metres (sage_jax.collect --perturb; 0 = none)
-PERTURB=${PERTURB:-0}
+PERTURB=${PERTURB-0.03}
 # probability per press, grasp or dip that the expert misses and retries (sage_jax.collect --near_miss; 0 = none)
-NEAR_MISS=${NEAR_MISS:-0}
+NEAR_MISS=${NEAR_MISS-0.1}
 # task:variant names to collect the demonstrations from instead of the standard task (evaluation stays on
 # the standard and distracting variants), e.g. TRAIN_VARIANTS=push_buttons:clutter
-TRAIN_VARIANTS=${TRAIN_VARIANTS:-}
+TRAIN_VARIANTS=${TRAIN_VARIANTS-push_buttons:clutter}
+# which models to train and evaluate on each task (sage: SAGE; dp: the Diffusion Policy baseline)
+METHODS=${METHODS:-"sage dp"}
 mkdir -p "$OUT"
 say() { echo "[paper_table $(date +%H:%M:%S)] $*"; }
 # evaluate LABEL DEST ARGS...: sage_jax.evaluate ARGS --out DEST, unless DEST already holds results
@@ -41,7 +49,7 @@ for task in $TASKS; do
   say "$task: dataset ($EPISODES episodes of $source_task) -> $data"
   $PY -m sage_jax.collect --task "$source_task" --episodes "$EPISODES" --image_size "$IMAGE_SIZE" \
     --perturb "$PERTURB" --near_miss "$NEAR_MISS" --out "$data"
-  for method in sage dp; do
+  for method in $METHODS; do
     run="$OUT/runs/${task}_$method"
     flag=$([ "$method" = dp ] && echo "--config.model.use_state=False" || echo "")
     if [ -f "$run/offline_eval.json" ] || [ -f "$run/TRAINED" ]; then

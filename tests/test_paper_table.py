@@ -24,6 +24,11 @@ def test_tables_and_kept_notes(tmp_path):
     _result(out / "eval" / "push_buttons_sage_w0_standard", [0.9, 0.8, 0.7], w=0.0)
     _result(out / "eval" / "push_buttons_dp_standard", [0.7, 0.25, 0.15])
     _result(out / "eval" / "wipe_dish_dp_standard", [0.7, 0.25, 0.15])
+    data = out / "data" / "push_buttons"
+    data.mkdir(parents=True)
+    data.joinpath("manifest.json").write_text(json.dumps({
+        "task": "push_buttons", "metadata": {"variant": "clutter", "perturb": 0.03, "near_miss": 0.1},
+        "episodes": [{"id": "episode_000000", "length": 1200}, {"id": "episode_000001", "length": 34}]}))
     old = tmp_path / "RESULTS.md"
     old.write_text("# old tables\n\n| stale | 0.00 |\n\n" + paper_table.NOTES_MARK + "\n\n## Reading\n\nkept text\n")
     p = subprocess.run([sys.executable, str(ROOT / "launch" / "paper_table.py"), str(out), "--keep_notes", str(old)],
@@ -34,6 +39,9 @@ def test_tables_and_kept_notes(tmp_path):
     wipe = text.split("## wipe_dish (standard)")[1].split("##")[0]
     assert "| SAGE | — | — | — | not run |" in wipe and "w = 0" not in wipe  # a missing ablation row is left out
     assert "| Diffusion Policy | 0.70 | 0.25 | 0.15 | 20 |" in text
+    # the collected datasets are described from their manifests; tasks without one are left out
+    assert "| push_buttons | push_buttons:clutter | 2 | 1,234 | 0.03 | 0.1 |" in text
+    assert "| wipe_dish | " not in text.split("## Demonstrations")[1].split("##")[0]
     assert "push_buttons (distracting)" not in text.split("Not run yet")[0]  # no results, no table
     assert "sort_blocks (standard)" in text.split("Not run yet")[1]
     assert "stale" not in text  # the old tables are replaced
