@@ -13,6 +13,7 @@ from pathlib import Path
 # (eval directory tag, row label); sage_w0 is the same SAGE checkpoint sampled with guidance off
 METHODS = (("sage", "SAGE"), ("sage_w0", "SAGE, w = 0 (no guidance)"), ("dp", "Diffusion Policy"))
 PAPER_DP_LAST = {"sort_blocks": 0.25, "push_buttons": 0.40, "wipe_dish": 0.35}
+TASKS = ("push_buttons", "sort_blocks", "wipe_dish")  # the order of the tables
 NOTES_MARK = "<!-- readings below: kept by launch/paper_table.py when the tables are regenerated -->"
 
 
@@ -42,7 +43,7 @@ def demonstrations(out) -> list[str]:
     """A table of each task's collected dataset: what it was recorded on, its size, and the collection flags
     (from the dataset's manifest.json; [] when no dataset was collected yet)."""
     rows = []
-    for task in ("push_buttons", "sort_blocks", "wipe_dish"):
+    for task in TASKS:
         p = Path(out) / "data" / task / "manifest.json"
         if not p.exists():
             continue
@@ -73,7 +74,7 @@ def main(out, keep_notes=None):
              "Per-stage cumulative success: the share of trials that completed stages 1..i in order "
              "(20 trials per cell unless noted).", ""]
     lines += demonstrations(out)
-    for task in ("push_buttons", "sort_blocks", "wipe_dish"):
+    for task in TASKS:
         for variant in ("standard", "distracting"):
             rows = [(label, load(out / "eval" / f"{task}_{m}_{variant}")) for m, label in METHODS]
             rows = [(row_label(label, r), r) for label, r in rows if r is not None or shown_when_missing(label)]
