@@ -44,11 +44,10 @@ def load_config(arg):
 def build(config, use_state: bool):
     """The model sage_jax.train builds from CONFIG, for a stand-in of a dataset of the reference shapes
     (one 96 x 96 camera, 7-D state and action, 3 stages)."""
-    import types
     from sage_jax.models.sage import SAGE
     from sage_jax.training import builder
     config.model.use_state = bool(use_state)
-    dataset = types.SimpleNamespace(root="(bench: reference shapes)", cameras={"camera0": (96, 96, 3)},
+    dataset = builder.DatasetShapes(root="(bench: reference shapes)", cameras={"camera0": (96, 96, 3)},
                                     proprio_dim=7, action_dim=7, num_stages=3)
     return SAGE(builder.model_spec_from_config(config, dataset))
 

@@ -199,3 +199,44 @@ def test_a_trial_replays_alone_as_it_ran_in_an_evaluation():
     finally:
         env.step = step
         env.close()
+
+
+def test_first_approach_measures_the_heading_of_the_first_chunk():
+    """launch/first_approach.py: a policy that replays the demonstration heads 0° off; one that always
+    heads along +y is off by the demonstration's heading from +y."""
+    import sys
+    import types
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "launch"))
+    import first_approach
+
+    T, H = 20, 16
+    t = np.arange(T, dtype=np.float32)[:, None]
+    action = np.concatenate([-0.01 * t, -0.01 * t, np.zeros((T, 5), np.float32)], 1)  # heading -135°
+    episode = types.SimpleNamespace(rgb={"camera0": np.zeros((T, 8, 8, 3), np.uint8)},
+                                    proprio=np.zeros((T, 7), np.float32), action=action)
+
+    class Replay:
+        spec = types.SimpleNamespace(cameras={"camera0": (8, 8, 3)})
+        resets = []
+
+        def __init__(self, chunk):
+            self.chunk = chunk
+
+        def reset(self, seed=None):
+            self.resets.append(seed)
+
+        def step(self, obs, *, sample_chunk):
+            assert sample_chunk and obs["rgb"]["camera0"].shape == (8, 8, 3)
+            return types.SimpleNamespace(action_chunk=self.chunk)
+
+    row = first_approach.episode_row(Replay(action[:H]), episode, samples=3)
+    assert row["heading_error_deg"] == [0.0, 0.0, 0.0] and row["demo_heading_deg"] == -135.0
+    assert Replay.resets == [0, 1, 2]  # each sample its own noise
+    north = np.zeros((H, 7), np.float32)
+    north[:, 1] = 0.1
+    row = first_approach.episode_row(Replay(north), episode, samples=2)
+    assert row["heading_error_deg"] == [-135.0, -135.0]  # +90° - (-135°) wraps to -135°
+    s = first_approach.summary([row, {"heading_error_deg": [10.0, -10.0]}])
+    assert s["share_within_20_deg"] == 0.5 and s["median_abs_heading_error_deg"] == 72.5

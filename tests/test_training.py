@@ -178,3 +178,20 @@ def test_relative_action_frame_trains_and_the_policy_returns_absolute_targets(tm
     out = run(TRAIN + ["--workdir", str(tmp_path / "bad"), data, "--config.data.action_frame=tool"] + SMALL,
               check=False)
     assert out.returncode != 0 and "data.action_frame='tool'" in out.stderr
+
+
+def test_dataset_shapes_build_the_same_model_spec_as_the_dataset(synthetic_dataset):
+    """The benchmarks build the model from `builder.DatasetShapes`; it must give what a dataset gives."""
+    from configs_loader import load_config
+    from sage_jax.training import builder
+
+    for use_state in (True, False):
+        config = load_config("sim_cpu.py", "tiny")
+        config.model.use_state = use_state
+        ds = synthetic_dataset
+        shapes = builder.DatasetShapes(cameras=dict(ds.cameras), proprio_dim=ds.proprio_dim,
+                                       action_dim=ds.action_dim, num_stages=ds.num_stages)
+        assert builder.model_spec_from_config(config, shapes) == builder.model_spec_from_config(config, ds)
+    config.data.crop = 1000
+    with pytest.raises(ValueError, match=r"data.crop=1000 .*\(no dataset: DatasetShapes\)"):
+        builder.model_spec_from_config(config, shapes)

@@ -16,7 +16,19 @@ from sage_jax.policy_api import PolicySpec
 from sage_jax.training.step import LossConfig
 
 
-def model_spec_from_config(config, dataset: Dataset) -> ModelSpec:
+@dataclasses.dataclass(frozen=True)
+class DatasetShapes:
+    """What `model_spec_from_config` reads from a dataset, without one on disk (the benchmarks build the
+    model for reference shapes). ``root`` names the stand-in in error messages."""
+
+    cameras: dict
+    proprio_dim: int
+    action_dim: int
+    num_stages: int
+    root: str = "(no dataset: DatasetShapes)"
+
+
+def model_spec_from_config(config, dataset: Dataset | DatasetShapes) -> ModelSpec:
     m = config.model
     crop = int(config.data.crop)
     for cam, (h, w, _) in dataset.cameras.items():
