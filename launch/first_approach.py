@@ -3,7 +3,9 @@ chunks and compare the heading of each chunk's last target (in the table plane, 
 heading of the demonstrated action at the same index. A diagnosis for sort_blocks, whose first approach
 decides the colour of the first grasp: a policy that reads the layout heads where the expert did (or to
 another block of that colour), one that does not heads the same way whatever the scene. Reports the
-episodes the run held out apart from those it trained on.
+episodes the run held out apart from those it trained on. The sort_blocks expert takes the second-nearest
+block of the colour 3 times in 10, so a policy that reads the layout perfectly can still be far off the
+demonstrated heading now and then; the push_buttons and wipe_dish experts have one first target.
 
     python launch/first_approach.py --checkpoint runs/sb_sage --dataset data/sort_blocks --samples 6 \
         --out first_approach.json
