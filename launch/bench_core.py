@@ -48,7 +48,7 @@ def build(config, use_state: bool):
     from sage_jax.training import builder
     config.model.use_state = bool(use_state)
     dataset = builder.DatasetShapes(root="(bench: reference shapes)", cameras={"camera0": (96, 96, 3)},
-                                    proprio_dim=7, action_dim=7, num_stages=3)
+                                     proprio_dim=7, action_dim=7, num_stages=3)
     return SAGE(builder.model_spec_from_config(config, dataset))
 
 

@@ -54,7 +54,6 @@ def variant_config(name: str):
 
 
 def build_step(config):
-
     import jax
     import jax.numpy as jnp
     import numpy as np
@@ -67,7 +66,7 @@ def build_step(config):
 
     # the model training builds, from a stand-in for a push_buttons dataset's spec
     dataset = builder.DatasetShapes(root="(bench: push_buttons shapes)", cameras={"camera0": (IMAGE, IMAGE, 3)},
-                                    proprio_dim=STORED_DIM, action_dim=STORED_DIM, num_stages=NUM_STAGES)
+                                     proprio_dim=STORED_DIM, action_dim=STORED_DIM, num_stages=NUM_STAGES)
     spec = builder.model_spec_from_config(config, dataset)
     model = SAGE(spec)
     tx = make_optimizer(config.train)
