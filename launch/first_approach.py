@@ -19,13 +19,18 @@ import numpy as np
 from absl import app, flags
 
 FLAGS = flags.FLAGS
-flags.DEFINE_string("checkpoint", None, "Checkpoint directory (its config.json names the training split).",
-                    required=True)
-flags.DEFINE_integer("step", None, "Checkpoint step (default: the latest).")
-flags.DEFINE_string("dataset", None, "Dataset directory (the demonstrations).", required=True)
-flags.DEFINE_integer("every", 10, "Use every N-th episode.")
-flags.DEFINE_integer("samples", 6, "Chunks sampled per episode (different noise).")
-flags.DEFINE_string("out", "first_approach.json", "Output JSON.")
+
+
+def define_flags() -> None:
+    """The script's flags, defined only when it runs (absl flags are global: a test that imports the
+    module next to another launch script would otherwise define --dataset and --out twice)."""
+    flags.DEFINE_string("checkpoint", None, "Checkpoint directory (its config.json names the training split).",
+                        required=True)
+    flags.DEFINE_integer("step", None, "Checkpoint step (default: the latest).")
+    flags.DEFINE_string("dataset", None, "Dataset directory (the demonstrations).", required=True)
+    flags.DEFINE_integer("every", 10, "Use every N-th episode.")
+    flags.DEFINE_integer("samples", 6, "Chunks sampled per episode (different noise).")
+    flags.DEFINE_string("out", "first_approach.json", "Output JSON.")
 
 
 def heading_deg(v) -> float:
@@ -94,4 +99,5 @@ def main(argv):
 
 
 if __name__ == "__main__":
+    define_flags()
     app.run(main)

@@ -204,12 +204,18 @@ def test_a_trial_replays_alone_as_it_ran_in_an_evaluation():
 def test_first_approach_measures_the_heading_of_the_first_chunk():
     """launch/first_approach.py: a policy that replays the demonstration heads 0° off; one that always
     heads along +y is off by the demonstration's heading from +y."""
-    import sys
+    import importlib.util
     import types
     from pathlib import Path
 
-    sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "launch"))
-    import first_approach
+    from absl import app, flags  # noqa: F401  (absl.app defines its own flags on import)
+
+    before = set(flags.FLAGS)
+    spec = importlib.util.spec_from_file_location(
+        "first_approach", Path(__file__).resolve().parent.parent / "launch" / "first_approach.py")
+    first_approach = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(first_approach)
+    assert set(flags.FLAGS) == before  # importing it defines no flags (absl's are global; the suite loads others)
 
     T, H = 20, 16
     t = np.arange(T, dtype=np.float32)[:, None]
