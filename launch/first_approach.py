@@ -83,9 +83,7 @@ def main(argv):
     policy = Policy.load(FLAGS.checkpoint, step=FLAGS.step)
     ds = Dataset.open(FLAGS.dataset)
     config = ml_collections.ConfigDict(json.loads((Path(FLAGS.checkpoint) / "config.json").read_text()))
-    candidates = builder.select_episodes(ds, config)
-    _, val = builder.split_episodes(len(candidates), float(config.data.val_fraction), int(config.seed))
-    held_out = {int(candidates[i]) for i in val}
+    held_out = set(builder.run_episodes(ds, config)[1])
     rows = []
     for e in range(0, len(ds), max(1, FLAGS.every)):
         rows.append({"episode": e, "held_out": e in held_out, **episode_row(policy, ds.load_episode(e), FLAGS.samples)})

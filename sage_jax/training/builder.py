@@ -122,3 +122,10 @@ def split_episodes(num_episodes: int, val_fraction: float, seed: int) -> tuple[l
     n_val = int(round(val_fraction * num_episodes))
     n_val = min(n_val, num_episodes - 1)
     return sorted(order[n_val:].tolist()), sorted(order[:n_val].tolist())
+
+
+def run_episodes(dataset: Dataset, config) -> tuple[list[int], list[int]]:
+    """The dataset indices of a run's training and held-out episodes (`select_episodes`, then `split_episodes`)."""
+    candidates = select_episodes(dataset, config)
+    train, val = split_episodes(len(candidates), float(config.data.val_fraction), int(config.seed))
+    return [candidates[i] for i in train], [candidates[i] for i in val]

@@ -98,9 +98,7 @@ def train_and_evaluate(config, workdir) -> dict:
         (workdir / "config.json").write_text(json.dumps(config_json, indent=1) + "\n")
 
     dataset = Dataset.open(config.dataset)
-    candidates = builder.select_episodes(dataset, config)
-    train_eps, val_eps = builder.split_episodes(len(candidates), float(config.data.val_fraction), int(config.seed))
-    train_eps, val_eps = [candidates[i] for i in train_eps], [candidates[i] for i in val_eps]
+    train_eps, val_eps = builder.run_episodes(dataset, config)
     ckpt = Checkpointer(workdir / "checkpoints", keep=int(config.train.keep_checkpoints))
     latest = ckpt.latest_step()
     if latest is not None:  # keep the normaliser of the run being resumed
