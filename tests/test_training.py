@@ -26,19 +26,26 @@ def run(args, env_extra=None, check=True, timeout=600):
     return out
 
 
+@pytest.fixture(scope="module")
+def uninterrupted(tmp_path_factory, synthetic_dataset):
+    """One uninterrupted 6-step run of SMALL: the reference of the resume, EMA and data-parallel tests."""
+    workdir = tmp_path_factory.mktemp("uninterrupted") / "run"
+    run(TRAIN + ["--workdir", str(workdir), f"--config.dataset={synthetic_dataset.root}"] + SMALL)
+    return workdir
+
+
 def losses(workdir):
     rows = [json.loads(line) for line in (Path(workdir) / "metrics.jsonl").read_text().splitlines()]
     return {r["step"]: r["loss"] for r in rows}
 
 
-def test_resume_continues_and_matches_uninterrupted(tmp_path, synthetic_dataset):
+def test_resume_continues_and_matches_uninterrupted(tmp_path, synthetic_dataset, uninterrupted):
     data = f"--config.dataset={synthetic_dataset.root}"
-    run(TRAIN + ["--workdir", str(tmp_path / "a"), data] + SMALL)
     run(TRAIN + ["--workdir", str(tmp_path / "b"), data, "--config.train.max_steps_this_run=3"] + SMALL)
     first = losses(tmp_path / "b")
     assert max(first) == 3 and (tmp_path / "b" / "checkpoints" / "3").is_dir()
     run(TRAIN + ["--workdir", str(tmp_path / "b"), data, "--config.train.max_steps_this_run=3"] + SMALL)
-    full, resumed = losses(tmp_path / "a"), losses(tmp_path / "b")
+    full, resumed = losses(uninterrupted), losses(tmp_path / "b")
     assert sorted(resumed) == list(range(1, 7))
     np.testing.assert_allclose([resumed[s] for s in range(4, 7)], [full[s] for s in range(4, 7)], rtol=1e-6)
     rows = [json.loads(line) for line in (tmp_path / "b" / "metrics.jsonl").read_text().splitlines()]
@@ -50,7 +57,8 @@ def test_resume_continues_and_matches_uninterrupted(tmp_path, synthetic_dataset)
     assert out.returncode != 0 and "model.state.hidden_dim" in out.stderr
 
 
-def test_without_ema_the_checkpoint_acts_with_the_trained_weights_and_resumes(tmp_path, synthetic_dataset):
+def test_without_ema_the_checkpoint_acts_with_the_trained_weights_and_resumes(tmp_path, synthetic_dataset,
+                                                                               uninterrupted):
     """train.ema=False: the train state keeps no EMA copy, the checkpoint's params are the trained weights
     themselves (with the EMA they differ), a stopped run resumes, and the setting cannot change mid-run."""
     import jax
@@ -72,19 +80,17 @@ def test_without_ema_the_checkpoint_acts_with_the_trained_weights_and_resumes(tm
     params, state = saved(tmp_path / "n")
     assert "ema_params" not in state
     assert max_difference(params, state["params"]) == 0.0
-    run(TRAIN + ["--workdir", str(tmp_path / "e"), data] + SMALL)
-    params, state = saved(tmp_path / "e")
+    params, state = saved(uninterrupted)  # train.ema=True, the default
     assert max_difference(params, state["ema_params"]) == 0.0 and max_difference(params, state["params"]) > 0.0
     out = run(TRAIN + ["--workdir", str(tmp_path / "n"), data, "--config.train.steps=9"] + SMALL[1:], check=False)
     assert out.returncode != 0 and "train.ema" in out.stderr
 
 
-def test_two_host_devices_give_the_same_loss(tmp_path, synthetic_dataset):
+def test_two_host_devices_give_the_same_loss(tmp_path, synthetic_dataset, uninterrupted):
     data = f"--config.dataset={synthetic_dataset.root}"
-    run(TRAIN + ["--workdir", str(tmp_path / "one"), data] + SMALL)
     run(TRAIN + ["--workdir", str(tmp_path / "two"), data] + SMALL,
         env_extra={"XLA_FLAGS": "--xla_force_host_platform_device_count=2"})
-    one, two = losses(tmp_path / "one"), losses(tmp_path / "two")
+    one, two = losses(uninterrupted), losses(tmp_path / "two")
     np.testing.assert_allclose([two[s] for s in sorted(one)], [one[s] for s in sorted(one)], rtol=2e-4, atol=1e-5)
 
 
@@ -94,9 +100,8 @@ def free_port():
         return s.getsockname()[1]
 
 
-def test_two_distributed_processes_give_the_same_loss(tmp_path, synthetic_dataset):
+def test_two_distributed_processes_give_the_same_loss(tmp_path, synthetic_dataset, uninterrupted):
     data = f"--config.dataset={synthetic_dataset.root}"
-    run(TRAIN + ["--workdir", str(tmp_path / "single"), data] + SMALL)
     port = free_port()
     env = {**os.environ, "JAX_PLATFORMS": "cpu"}
     procs = [subprocess.Popen(TRAIN + ["--workdir", str(tmp_path / "multi"), data,
@@ -107,7 +112,7 @@ def test_two_distributed_processes_give_the_same_loss(tmp_path, synthetic_datase
     for p in procs:
         _, err = p.communicate(timeout=600)
         assert p.returncode == 0, err[-4000:]
-    single, multi = losses(tmp_path / "single"), losses(tmp_path / "multi")
+    single, multi = losses(uninterrupted), losses(tmp_path / "multi")
     np.testing.assert_allclose([multi[s] for s in sorted(single)], [single[s] for s in sorted(single)],
                                rtol=2e-4, atol=1e-5)
 
