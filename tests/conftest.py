@@ -13,7 +13,7 @@ import tempfile  # noqa: E402
 # One XLA compilation cache for the session, inherited by the subprocesses the tests start: the CLI
 # tests run `python -m sage_jax.train` etc. several times with the same config, and each process would
 # otherwise compile the same programs again (63 s -> 16 s for a 6-step tiny run). It lives and dies
-# with the session, so no test ever reads an executable compiled by other code.
+# with the session, so no test reads an executable that another session compiled.
 if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
     _cache = tempfile.mkdtemp(prefix="sage_jax_test_xla_cache_")
     atexit.register(shutil.rmtree, _cache, ignore_errors=True)
