@@ -24,8 +24,8 @@ FLAGS = flags.FLAGS
 def define_flags() -> None:
     """The script's flags, defined only when it runs (absl flags are global: a test that imports the
     module next to another launch script would otherwise define --dataset and --out twice)."""
-    flags.DEFINE_string("checkpoint", None, "Checkpoint directory (its config.json names the training split).",
-                        required=True)
+    flags.DEFINE_string("checkpoint", None, "Training workdir or its checkpoints/ (the checkpoint names the "
+                        "episodes it held out).", required=True)
     flags.DEFINE_integer("step", None, "Checkpoint step (default: the latest).")
     flags.DEFINE_string("dataset", None, "Dataset directory (the demonstrations).", required=True)
     flags.DEFINE_integer("every", 10, "Use every N-th episode.")
@@ -72,18 +72,17 @@ def summary(rows) -> dict:
 
 def main(argv):
     del argv
-    from pathlib import Path
-
-    import ml_collections
-
     from sage_jax.data.dataset import Dataset
     from sage_jax.policy import Policy
-    from sage_jax.training import builder
+    from sage_jax.training.checkpoint import Checkpointer, find_checkpoint_dir
 
     policy = Policy.load(FLAGS.checkpoint, step=FLAGS.step)
     ds = Dataset.open(FLAGS.dataset)
-    config = ml_collections.ConfigDict(json.loads((Path(FLAGS.checkpoint) / "config.json").read_text()))
-    held_out = set(builder.run_episodes(ds, config)[1])
+    # the held-out episodes the run stored with its checkpoint (recomputing the split from the config
+    # would differ once episodes are added to the dataset)
+    ckpt = Checkpointer(find_checkpoint_dir(FLAGS.checkpoint), read_only=True)
+    held_out = set(ckpt.restore_assets(policy.checkpoint_step)["dataset"]["val_episodes"])
+    ckpt.close()
     rows = []
     for e in range(0, len(ds), max(1, FLAGS.every)):
         rows.append({"episode": e, "held_out": e in held_out, **episode_row(policy, ds.load_episode(e), FLAGS.samples)})
