@@ -53,13 +53,15 @@ def demonstrations(out) -> list[str]:
         eps = m.get("episodes") or []
         frames = sum(int(e.get("length", 0)) for e in eps)
         rows.append(f"| {task} | {source} | {len(eps)} | {frames:,} | {float(meta.get('perturb', 0)):g} "
-                    f"| {float(meta.get('near_miss', 0)):g} |")
+                    f"| {float(meta.get('near_miss', 0)):g} | {float(meta.get('detour', 0)):g} |")
     if not rows:
         return []
     return ["## Demonstrations", "", "Scripted expert (`sage_jax.collect`); perturb: the scale in metres of the "
             "DART-style disturbances, near_miss: the probability per press, grasp or dip of a missed attempt "
-            "that is retried.", "", "| task | recorded on | episodes | frames | perturb | near_miss |",
-            "|---|---|---|---|---|---|", *rows, ""]
+            "that is retried, detour: the probability per sort_blocks approach that the arm first hovers over a "
+            "block of the other colour (the recorded actions go to the right one).", "",
+            "| task | recorded on | episodes | frames | perturb | near_miss | detour |",
+            "|---|---|---|---|---|---|---|", *rows, ""]
 
 
 def shown_when_missing(label: str) -> bool:

@@ -9,8 +9,9 @@
 #   METHODS=sage bash launch/paper_table.sh (SAGE on every task first; the baseline in a later sitting)
 # The demonstrations are made the way RESULTS.md's readings found best for SAGE: DART-style disturbances
 # (PERTURB=0.03), near misses that are retried (NEAR_MISS=0.1), and push_buttons recorded on its clutter
-# variant (extra buttons in colours the distracting variant does not use). PERTURB=0 NEAR_MISS=0
-# TRAIN_VARIANTS= gives the clean demonstrations of the earlier tables.
+# variant (extra buttons in colours the distracting variant does not use), and sort_blocks with wrong-colour
+# detours (DETOUR=0.4). PERTURB=0 NEAR_MISS=0 DETOUR=0 TRAIN_VARIANTS= gives the clean demonstrations of the
+# earlier tables.
 # Collect into a new OUT after the tasks or experts change: a dataset directory is appended to, not replaced.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -27,6 +28,9 @@ TASKS=${TASKS:-"push_buttons sort_blocks wipe_dish"}
 PERTURB=${PERTURB-0.03}
 # probability per press, grasp or dip that the expert misses and retries (sage_jax.collect --near_miss; 0 = none)
 NEAR_MISS=${NEAR_MISS-0.1}
+# probability per sort_blocks approach that the arm first hovers over a block of the other colour, the recorded
+# actions going to the right one (sage_jax.collect --detour; 0 = none; only sort_blocks has detours)
+DETOUR=${DETOUR-0.4}
 # task:variant names to collect the demonstrations from instead of the standard task (evaluation stays on
 # the standard and distracting variants), e.g. TRAIN_VARIANTS=push_buttons:clutter
 TRAIN_VARIANTS=${TRAIN_VARIANTS-push_buttons:clutter}
@@ -46,9 +50,10 @@ for task in $TASKS; do
   data="$OUT/data/$task"
   source_task=$task
   for tv in $TRAIN_VARIANTS; do [ "${tv%%:*}" = "$task" ] && source_task=$tv; done
+  detour=$([ "$task" = sort_blocks ] && echo "$DETOUR" || echo 0)
   say "$task: dataset ($EPISODES episodes of $source_task) -> $data"
   $PY -m sage_jax.collect --task "$source_task" --episodes "$EPISODES" --image_size "$IMAGE_SIZE" \
-    --perturb "$PERTURB" --near_miss "$NEAR_MISS" --out "$data"
+    --perturb "$PERTURB" --near_miss "$NEAR_MISS" --detour "$detour" --out "$data"
   for method in $METHODS; do
     run="$OUT/runs/${task}_$method"
     flag=$([ "$method" = dp ] && echo "--config.model.use_state=False" || echo "")

@@ -29,6 +29,9 @@ _PERTURB = flags.DEFINE_float("perturb", 0.0, "scale in metres of the TCP distur
 _NEAR_MISS = flags.DEFINE_float("near_miss", 0.0, "probability per press, grasp or dip that the expert's attempt is "
                                 "made to miss (beside the target, or above the water) and is then retried, recorded "
                                 "actions staying the expert's (sage_jax.sim.perturb.NearMiss); 0 = none")
+_DETOUR = flags.DEFINE_float("detour", 0.0, "sort_blocks: probability per approach that the arm first hovers over a "
+                             "block of another colour, recorded actions heading for the right block "
+                             "(sage_jax.sim.experts.sort_blocks); 0 = none")
 
 
 def main(argv) -> None:
@@ -40,7 +43,7 @@ def main(argv) -> None:
     try:
         summary = collect(_TASK.value, _EPISODES.value, _OUT.value, workers=_WORKERS.value,
                           image_size=_IMAGE_SIZE.value, boundary=_BOUNDARY.value, seed=_SEED.value,
-                          perturb=_PERTURB.value, near_miss=_NEAR_MISS.value)
+                          perturb=_PERTURB.value, near_miss=_NEAR_MISS.value, detour=_DETOUR.value)
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         sys.exit(2)

@@ -40,7 +40,7 @@ def test_tables_and_kept_notes(tmp_path):
     assert "| SAGE | — | — | — | not run |" in wipe and "w = 0" not in wipe  # a missing ablation row is left out
     assert "| Diffusion Policy | 0.70 | 0.25 | 0.15 | 20 |" in text
     # the collected datasets are described from their manifests; tasks without one are left out
-    assert "| push_buttons | push_buttons:clutter | 2 | 1,234 | 0.03 | 0.1 |" in text
+    assert "| push_buttons | push_buttons:clutter | 2 | 1,234 | 0.03 | 0.1 | 0 |" in text
     assert "| wipe_dish | " not in text.split("## Demonstrations")[1].split("##")[0]
     assert "push_buttons (distracting)" not in text.split("Not run yet")[0]  # no results, no table
     assert "sort_blocks (standard)" in text.split("Not run yet")[1]

@@ -242,25 +242,49 @@ def test_wipe_dish_arrangement():
 
 
 def test_sort_blocks_layout():
-    # Default layout: the blocks lie in the patch in front of the bin, turned at most BLOCK_YAW, all in view
-    # from the home pose; :scattered keeps the wider patch and the ±45° yaw of the first landings.
+    # Default layout: the rack's 8 slots, each block within SLOT_JITTER of one, 6 of the 8 taken (all 8 with the
+    # distracting colours), the colours shuffled over the slots, all in view from the home pose. :patch keeps
+    # version 3's patch, and :scattered the wider patch and ±45° yaw of the first landings.
     from sage_jax.sim.tasks import sort_blocks as sb
 
     def block_poses(env):
         out = []
         for b in sorted(env.task.on_table):
             q = env.body_quat(b)
-            out.append((env.body_pos(b)[:2], 2.0 * np.arctan2(q[3], q[0])))
+            out.append((b, env.body_pos(b)[:2], 2.0 * np.arctan2(q[3], q[0])))
         return out
 
-    env = make_env("sort_blocks:distracting", image_size=32)
+    for name, n in (("sort_blocks", 6), ("sort_blocks:distracting", 8)):
+        env = make_env(name, image_size=32)
+        red_slots = set()
+        try:
+            for seed in range(20):
+                env.reset(seed=seed)
+                poses = block_poses(env)
+                slots = env.task.slots
+                assert len(poses) == n and slots.shape == (8, 2)
+                assert np.all(np.abs(slots - np.asarray(sb.RACK_CENTRE)) < 0.19)
+                taken = []
+                for b, xy, yaw in poses:
+                    d = np.abs(slots - xy).max(axis=1)
+                    assert d.min() <= sb.SLOT_JITTER + 1e-9, (seed, b, xy)
+                    taken.append(int(d.argmin()))
+                    if b.startswith("red"):
+                        red_slots.add(int(d.argmin()))
+                    assert abs(yaw) <= sb.SLOT_YAW + 1e-6
+                    assert np.all(np.abs(env.camera_uv(np.r_[xy, sb.HALF])) < 0.9), (seed, xy)
+                assert len(set(taken)) == n  # one block per slot
+        finally:
+            env.close()
+        assert len(red_slots) == 8  # every slot holds a red block in some scene
+    env = make_env("sort_blocks:patch", image_size=32)
     yaws = []
     try:
         for seed in range(20):
             env.reset(seed=seed)
             poses = block_poses(env)
-            assert len(poses) == 8
-            for xy, yaw in poses:
+            assert len(poses) == 6
+            for _, xy, yaw in poses:
                 assert sb.BLOCK_X[0] <= xy[0] <= sb.BLOCK_X[1] and sb.BLOCK_Y[0] <= xy[1] <= sb.BLOCK_Y[1]
                 assert abs(yaw) <= sb.BLOCK_YAW + 1e-6
                 assert np.all(np.abs(env.camera_uv(np.r_[xy, sb.HALF])) < 0.9), (seed, xy)
@@ -270,7 +294,7 @@ def test_sort_blocks_layout():
         env.close()
     env = make_env("sort_blocks:scattered", image_size=32)
     try:
-        yaws = [yaw for seed in range(10) for _, yaw in (env.reset(seed=seed), block_poses(env))[1]]
+        yaws = [yaw for seed in range(10) for _, _, yaw in (env.reset(seed=seed), block_poses(env))[1]]
         assert max(abs(y) for y in yaws) > sb.BLOCK_YAW + 0.1
     finally:
         env.close()

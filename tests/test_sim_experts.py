@@ -66,4 +66,29 @@ def test_endless_restocks_and_counts(monkeypatch):
     assert env.task.completed == 6 and env.task.correct_grasps == 6 and not env.task.failed
     assert any(k == "restock" for k, _, _ in env.task.events)
     assert len(env.task.table_blocks("red")) >= 2 and len(env.task.table_blocks("blue")) >= 2
+    for b in env.task.on_table:  # restocked into the rack's free slots
+        assert np.abs(env.task.slots - env.body_pos(b)[:2]).max(axis=1).min() <= sb.SLOT_JITTER + 1e-9, b
     assert set(np.unique(r["stage"])) == {0, 1, 2, 3}
+
+
+def test_sort_blocks_expert_works_the_rack_from_the_bin_end():
+    # each grasp takes the block of the next colour nearest the bin (patch layout: mostly the nearest to the arm)
+    env = make_env("sort_blocks", image_size=32)
+    try:
+        for seed in range(3):
+            env.reset(seed=seed)
+            expert = make_expert(env, seed=seed)
+            for _ in range(env.task.max_steps):
+                task = env.task
+                before = {b: env.body_pos(b)[:2].copy() for b in task.table_blocks(task.expected_colour)}
+                n_grasps = sum(k == "grasp" for k, _, _ in task.events)
+                res = env.step(expert.act())
+                grasps = [w for k, w, _ in task.events if k == "grasp"]
+                if len(grasps) > n_grasps:
+                    nearest = min(before, key=lambda b: np.linalg.norm(before[b] - task.bin_xy))
+                    assert grasps[-1] == nearest, (seed, grasps)
+                if res.done:
+                    break
+            assert env.task.completed == 4
+    finally:
+        env.close()

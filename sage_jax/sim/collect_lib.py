@@ -25,7 +25,7 @@ from sage_jax.sim.registry import parse_task
 
 MAX_ATTEMPTS = 5
 # collect settings that datasets made before them do not record, with the value those datasets had
-UNRECORDED_SETTINGS = {"perturb": 0.0, "near_miss": 0.0}
+UNRECORDED_SETTINGS = {"perturb": 0.0, "near_miss": 0.0, "detour": 0.0}
 _WORKER: dict = {}
 
 
@@ -34,13 +34,14 @@ def episode_seed(seed: int, index: int, attempt: int = 0) -> int:
 
 
 def _init_worker(task: str, variant: str | None, image_size: int, boundary: str, perturb: float = 0.0,
-                 near_miss: float = 0.0) -> None:
+                 near_miss: float = 0.0, detour: float = 0.0) -> None:
     from sage_jax.sim import make_env
 
     _WORKER["env"] = make_env(task, variant, image_size=image_size)
     _WORKER["boundary"] = boundary
     _WORKER["perturb"] = float(perturb)
     _WORKER["near_miss"] = float(near_miss)
+    _WORKER["detour"] = float(detour)
 
 
 def _run_episode(args: tuple[int, int]) -> dict:
@@ -52,7 +53,7 @@ def _run_episode(args: tuple[int, int]) -> dict:
     for attempt in range(MAX_ATTEMPTS):
         s = episode_seed(seed, index, attempt)
         ep = expert_episode(env, make_expert(env, seed=s, boundary=_WORKER["boundary"]), s,
-                            perturb=_WORKER["perturb"], near_miss=_WORKER["near_miss"])
+                            perturb=_WORKER["perturb"], near_miss=_WORKER["near_miss"], detour=_WORKER["detour"])
         if ep["info"]["success"]:
             break
     ep["info"].update(index=int(index), attempt=attempt)
@@ -65,11 +66,12 @@ def _format_eta(seconds: float) -> str:
 
 
 def _open_or_create(out: Path, task: str, variant, image_size: int, boundary: str, seed: int, env_spec,
-                    task_version: int = 1, perturb: float = 0.0, near_miss: float = 0.0) -> Dataset:
+                    task_version: int = 1, perturb: float = 0.0, near_miss: float = 0.0,
+                    detour: float = 0.0) -> Dataset:
     # flag settings a dataset must share with this call; the task version is checked apart, since a dataset
     # that records none is version 1
     settings = {"variant": variant, "boundary": boundary, "seed": int(seed), "image_size": int(image_size),
-                "perturb": float(perturb), "near_miss": float(near_miss)}
+                "perturb": float(perturb), "near_miss": float(near_miss), "detour": float(detour)}
     wanted = {**settings, "task_version": int(task_version)}
     if (out / "manifest.json").exists():
         ds = Dataset.open(out)
@@ -97,13 +99,15 @@ def _open_or_create(out: Path, task: str, variant, image_size: int, boundary: st
 
 def collect(task: str, episodes: int, out, workers: int = 2, image_size: int = 96,
             boundary: str = "post_placement", seed: int = 0, perturb: float = 0.0, near_miss: float = 0.0,
-            log: Callable[[str], None] | None = None) -> dict:
+            detour: float = 0.0, log: Callable[[str], None] | None = None) -> dict:
     """Collect (or continue collecting) ``episodes`` expert episodes of ``task[:variant]`` into ``out``.
 
     perturb: scale in metres of the disturbances of the executed TCP targets (`sage_jax.sim.perturb`);
     the recorded actions stay the expert's. 0 = clean demonstrations.
     near_miss: probability per press, grasp or dip that the expert's attempt is made to miss, and then
     retried (`sage_jax.sim.perturb.NearMiss`); the recorded actions stay the expert's. 0 = none.
+    detour: probability per approach that the expert first hovers over a block of another colour, the
+    recorded actions heading for the right block (`sage_jax.sim.experts.sort_blocks`; sort_blocks only).
 
     Returns a summary: episodes written now, frames, seconds, frames/s, total episodes.
     """
@@ -113,13 +117,17 @@ def collect(task: str, episodes: int, out, workers: int = 2, image_size: int = 9
     name, variant = parse_task(task)
     out = Path(out)
     probe = make_env(name, variant, image_size=image_size)
-    make_expert(probe, boundary=boundary)  # validates the boundary for this task before any work
+    expert = make_expert(probe, boundary=boundary)  # validates the boundary for this task before any work
     if perturb < 0:
         raise ValueError(f"perturb={perturb}: expected a disturbance scale >= 0 metres (0 = none)")
     if not 0 <= near_miss <= 1:
         raise ValueError(f"near_miss={near_miss}: expected a probability per attempt in [0, 1] (0 = none)")
+    if not 0 <= detour <= 1:
+        raise ValueError(f"detour={detour}: expected a probability per approach in [0, 1] (0 = none)")
+    if detour and not expert.supports_detour:
+        raise ValueError(f"detour={detour}: the {name} expert makes no detours (flag --detour is for sort_blocks)")
     ds = _open_or_create(out, name, variant, image_size, boundary, seed, probe.spec, probe.task.version,
-                         perturb, near_miss)
+                         perturb, near_miss, detour)
     probe.close()
     start = len(ds)
     todo = [(seed, i) for i in range(start, int(episodes))]
@@ -144,14 +152,14 @@ def collect(task: str, episodes: int, out, workers: int = 2, image_size: int = 9
             f"ETA {_format_eta(eta)}" + (f", {failures} expert failure(s)" if failures else ""))
 
     if workers <= 1:
-        _init_worker(name, variant, image_size, boundary, perturb, near_miss)
+        _init_worker(name, variant, image_size, boundary, perturb, near_miss, detour)
         for n, args in enumerate(todo, 1):
             write(n, _run_episode(args))
         _WORKER.clear()
     else:
         ctx = mp.get_context("spawn")
         with ctx.Pool(int(workers), initializer=_init_worker,
-                      initargs=(name, variant, image_size, boundary, perturb, near_miss)) as pool:
+                      initargs=(name, variant, image_size, boundary, perturb, near_miss, detour)) as pool:
             for n, ep in enumerate(pool.imap(_run_episode, todo), 1):
                 write(n, ep)
     seconds = time.time() - t0

@@ -7,7 +7,7 @@ from sage_jax.sim.tasks.base import Task
 # every task and its variants (None: the standard task); the one list of them
 VARIANTS = {
     "push_buttons": (None, "distracting", "scattered", "clutter"),
-    "sort_blocks": (None, "distracting", "endless", "scattered"),
+    "sort_blocks": (None, "distracting", "endless", "patch", "scattered"),
     "wipe_dish": (None, "distracting", "scattered"),
 }
 

@@ -8,7 +8,7 @@ from sage_jax.sim.perturb import ActionPerturbation, NearMiss
 
 
 def expert_episode(env, expert, seed: int, max_steps: int | None = None, scene_seed: int | None = None,
-                   perturb: float = 0.0, near_miss: float = 0.0) -> dict:
+                   perturb: float = 0.0, near_miss: float = 0.0, detour: float = 0.0) -> dict:
     """Frames, proprio, actions and per-frame stage labels of one expert episode.
 
     Frame t holds the observation at time t, the action the expert took from it, and the
@@ -18,7 +18,15 @@ def expert_episode(env, expert, seed: int, max_steps: int | None = None, scene_s
     the recorded actions stay the expert's. 0 = none.
     near_miss: probability that a press, grasp or dip of the expert is made to miss and then retried
     (`perturb.NearMiss`); the recorded actions stay the expert's. 0 = none.
+    detour: probability per approach that the expert first hovers over a block of another colour, the
+    recorded actions heading for the right one (`experts.sort_blocks`; sort_blocks only). 0 = none.
     """
+    if not 0 <= detour <= 1:
+        raise ValueError(f"detour={detour}: expected a probability per approach in [0, 1] (0 = none)")
+    if detour and not expert.supports_detour:
+        raise ValueError(f"detour={detour}: the {env.spec.task} expert makes no detours (only sort_blocks does); "
+                         f"use 0")
+    expert.detour = float(detour)
     obs = env.reset(seed=seed if scene_seed is None else scene_seed)
     max_steps = max_steps or env.task.max_steps
     disturb = ActionPerturbation(perturb, seed)
@@ -33,7 +41,7 @@ def expert_episode(env, expert, seed: int, max_steps: int | None = None, scene_s
         action.append(a)
         stage.append(env.status()[0])
         executed = disturb.apply(a)
-        executed[:3] += miss.offset(expert).astype(np.float32)
+        executed[:3] += (miss.offset(expert) + expert.executed_offset).astype(np.float32)
         disturbed += bool(np.any(executed[:3] != a[:3]))
         res = env.step(executed)
         obs = res.obs
@@ -51,5 +59,6 @@ def expert_episode(env, expert, seed: int, max_steps: int | None = None, scene_s
                  "variant": env.task.variant, "boundary": expert.boundary,
                  "failure_reason": env.task.failure_reason, "perturb": float(perturb),
                  "disturbed_frames": int(disturbed), "near_miss": float(near_miss),
-                 "near_misses": int(miss.misses)},
+                 "near_misses": int(miss.misses), "detour": float(detour),
+                 "detours": sum(tag == "detour" for tag, _ in expert.events)},
     }

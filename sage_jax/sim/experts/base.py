@@ -34,12 +34,20 @@ class Waypoint:
     pause: int = 0  # control steps to hold after arriving
     tag: str = ""  # e.g. "grasp" (the close command), logged in expert.events
     carries: bool = False  # the segment moves a held object: if nothing is held at its start, plan anew
+    # a detour (`SortBlocksExpert`'s wrong-colour approach): from the segment's start the executed TCP target
+    # goes to ``detour`` instead, waits there ``detour_hold`` steps and comes back to the plan, at the
+    # segment's speed, while the recorded actions follow the plan (DART's labelling: the dataset holds the
+    # way back, not the detour). The segment's pause must cover the detour's extra time (`detour_steps`).
+    detour: np.ndarray | None = None
+    detour_hold: int = 0
 
 
 class WaypointExpert:
     """Base class: subclasses implement ``plan()`` to append waypoints for the next sub-task."""
 
     boundaries = ("post_placement",)
+    supports_detour = False  # whether ``plan`` makes detours
+    detour = 0.0  # probability of a detour per approach, where supported (set before the episode)
 
     def __init__(self, env, seed: int = 0, boundary: str = "post_placement"):
         if boundary not in self.boundaries:
@@ -66,6 +74,8 @@ class WaypointExpert:
         self.yaw = float(np.arctan2(T[1, 0], T[0, 0]) - np.arctan2(R_DOWN[1, 0], R_DOWN[0, 0]))
         self.yaw = float((self.yaw + np.pi) % (2 * np.pi) - np.pi)
         self.width = env.gripper_width()
+        self.executed_offset = np.zeros(3)  # executed minus recorded TCP xyz of the last action (detours)
+        self._detour: dict | None = None  # the detour under way: executed target, target, phase, hold left
         self._pause_left: int | None = None
         self.events: list[tuple[str, int]] = []
         self.segment_index = -1  # how many segments have started, minus one
@@ -94,12 +104,20 @@ class WaypointExpert:
         self.queue.append(Waypoint(np.asarray(pos, np.float64), last_width if width is None else width,
                                    self.speed(speed), yaw, pause, tag, carries))
 
+    def detour_steps(self, start, pos, detour, hold: int, speed: float) -> int:
+        """Extra pause for a segment from ``start`` to ``pos`` at ``speed`` (as `go` scaled it) whose executed
+        target detours to ``detour`` for ``hold`` steps: the plan waits at ``pos`` until the arm is back."""
+        v = speed / self.env.fps
+        out = np.linalg.norm(detour - start) + np.linalg.norm(pos - detour) - np.linalg.norm(pos - start)
+        return int(np.ceil(out / v)) + hold + 2
+
     def plan(self) -> None:
         raise NotImplementedError
 
     # ------------------------------------------------------------------ acting
     def act(self, obs=None) -> np.ndarray:
-        """The next action float32[7]: absolute TCP xyz, axis-angle, gripper width."""
+        """The next action float32[7]: absolute TCP xyz, axis-angle, gripper width. During a detour this is
+        the recorded action, and the executed one adds ``executed_offset`` to its xyz."""
         self._ensure_episode()
         if self.queue and self._pause_left is None and self.queue[0].carries and self.env.attached is None:
             self.queue.clear()  # the grasp before it missed (or the object was lost): try again
@@ -115,6 +133,9 @@ class WaypointExpert:
                     self.events.append((wp.tag, self.env.step_count))
                 self.width = wp.width
                 self._pause_left = -1
+                if wp.detour is not None:
+                    self._detour = {"at": self.cmd.copy(), "to": wp.detour, "hold": wp.detour_hold,
+                                    "speed": wp.speed}
             d = wp.pos - self.cmd
             dist = float(np.linalg.norm(d))
             step = wp.speed * dt
@@ -131,9 +152,27 @@ class WaypointExpert:
                     self._pause_left = None
                 else:
                     self._pause_left -= 1
+        self.executed_offset = self._detour_step(dt)
         pos = self.cmd + self.rng.normal(0.0, self.noise, 3)
         rv = kin.canonical_rotvec(rot_z(self.yaw) @ R_DOWN)
         return np.concatenate([pos, rv, [self.width]]).astype(np.float32)
+
+    def _detour_step(self, dt: float) -> np.ndarray:
+        """Advance the detour's executed target one step (out, hold, back to the plan); its offset."""
+        d = self._detour
+        if d is None:
+            return np.zeros(3)
+        goal = d["to"] if d["hold"] >= 0 else self.cmd
+        to = goal - d["at"]
+        n, step = float(np.linalg.norm(to)), d["speed"] * dt
+        d["at"] = goal.copy() if n <= step else d["at"] + to * (step / n)
+        if n <= step:
+            if d["hold"] >= 0:
+                d["hold"] -= 1  # -1: on the way back
+            else:
+                self._detour = None
+                return np.zeros(3)
+        return d["at"] - self.cmd
 
     # ------------------------------------------------------------------ labels
     def stage_labels(self, stages: np.ndarray) -> np.ndarray:

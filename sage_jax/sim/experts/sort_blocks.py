@@ -6,6 +6,15 @@ Stage boundaries (the paper's ablation): ``post_placement`` switches the label w
 block drops into the bin (the simulator's own stage); ``pre_grasp`` switches it when the
 gripper starts closing on the next block, so the move back to the table still belongs to
 the previous stage.
+
+Detours (``detour`` > 0, `sage_jax.collect --detour`): on an approach, with that probability, the arm
+goes to hover over a block of another colour instead, waits there 2-5 steps and then comes to the right
+block, while the recorded actions go to the right block and wait above it (DART's labelling, as
+`sage_jax.sim.perturb`: the executed path is disturbed, the recorded one is the expert's).
+A policy that has only seen the expert hover over blocks of the right colour grasps whatever block it
+finds itself above (RESULTS.md, the rack reading: 16 of 20 trials grasped a block of the wrong colour);
+these frames show it the way from a wrong block to a right one. Detours draw from their own random
+stream, so rate 0 gives the same episodes as an expert without them.
 """
 
 from __future__ import annotations
@@ -18,6 +27,11 @@ from sage_jax.sim.tasks import sort_blocks as sb
 
 class SortBlocksExpert(WaypointExpert):
     boundaries = ("post_placement", "pre_grasp")
+    supports_detour = True
+
+    def reset(self) -> None:
+        super().reset()
+        self.detour_rng = np.random.default_rng([self.seed, self.env.seed or 0, 0xDE7])
 
     def plan(self) -> None:
         task = self.env.task
@@ -31,10 +45,15 @@ class SortBlocksExpert(WaypointExpert):
         if not candidates:
             self.go(self.cmd, OPEN, 0.1, pause=2)
             return
-        # mostly the nearest block, sometimes another one (people are not optimal)
-        d = [np.linalg.norm(self.env.body_pos(b)[:2] - self.cmd[:2]) for b in candidates]
-        order = list(np.argsort(d))
-        pick = order[0] if self.rng.random() < 0.7 or len(order) == 1 else order[1]
+        if task.layout == "rack":
+            # the rack is worked from the bin's end: the block of the colour nearest the bin
+            d = [np.linalg.norm(self.env.body_pos(b)[:2] - task.bin_xy) for b in candidates]
+            pick = int(np.argmin(d))
+        else:
+            # mostly the nearest block, sometimes another one (people are not optimal)
+            d = [np.linalg.norm(self.env.body_pos(b)[:2] - self.cmd[:2]) for b in candidates]
+            order = list(np.argsort(d))
+            pick = order[0] if self.rng.random() < 0.7 or len(order) == 1 else order[1]
         b = candidates[int(pick)]
         p = self.env.body_pos(b)
         block_yaw = self.env.body_yaw(b)
@@ -43,7 +62,17 @@ class SortBlocksExpert(WaypointExpert):
         yaw = float(block_yaw + k * np.pi / 2 + self.rng.uniform(-0.06, 0.06))
         hover = float(self.rng.uniform(0.10, 0.13))
         xy = p[:2] + self.jitter(0.004)
-        self.go(np.r_[p[:2] + self.jitter(0.015), hover], OPEN, 0.16, yaw=yaw, pause=self.maybe_pause())
+        approach = np.r_[p[:2] + self.jitter(0.015), hover]
+        self.go(approach, OPEN, 0.16, yaw=yaw, pause=self.maybe_pause())
+        wrong = [o for o in task.table_blocks() if task.colour(o) != task.expected_colour]
+        if self.detour and wrong and self.detour_rng.random() < self.detour:
+            w = wrong[int(self.detour_rng.integers(len(wrong)))]
+            wp = self.queue[-1]
+            wp.detour = np.r_[self.env.body_pos(w)[:2] + self.detour_rng.uniform(-0.01, 0.01, 2), hover]
+            wp.detour_hold = int(self.detour_rng.integers(2, 6))
+            start = self.queue[-2].pos if len(self.queue) > 1 else self.cmd
+            wp.pause += self.detour_steps(start, approach, wp.detour, wp.detour_hold, wp.speed)
+            wp.tag = "detour"
         self.go(np.r_[xy, hover], OPEN, 0.08)
         self.go(np.r_[xy, sb.HALF + float(self.rng.uniform(-0.003, 0.004))], OPEN, 0.09)
         self.go(self.queue[-1].pos, CLOSED, 0.05, pause=int(self.rng.integers(3, 6)), tag="grasp")

@@ -8,9 +8,15 @@ many went in, and with several blocks of each colour on the table the views at e
 blocks; the trial counts consecutive correct grasps until the first wrong one or 50.
 
 Layouts:
-- default (and ``:distracting``, ``:endless``): the blocks lie in a 24 x 28 cm patch in front of the bin,
-  each turned at most ±0.3 rad (±17°), as blocks set out for sorting usually are; the gripper then always
-  takes a block across the same pair of faces.
+- default (and ``:distracting``, ``:endless``): a rack of 2 x 4 slots in front of the bin, 11 cm by 8.5 cm
+  apart, as blocks are set out for sorting. The standard task's 3 red and 3 blue blocks take 6 of the 8
+  slots at random (the distracting yellow and green ones the other 2); the rack moves (±1 cm) and
+  turns (±0.06 rad) per scene, each block sits within ±6 mm and ±0.15 rad of its slot. Which slots hold
+  which colour is what the policy reads; where a slot is varies little, as the panel of push_buttons.
+  The endless variant restocks into the free slots.
+- ``:patch``: the blocks anywhere in a 24 x 28 cm patch in front of the bin, at least 7.5 cm apart, each
+  turned at most ±0.3 rad (±17°): the default layout of task version 3, which a 2-core CPU run did not
+  learn (0.00 at the last stage; RESULTS.md 2026-12-15: the first approach did not read the layout).
 - ``:scattered``: a 28 x 34 cm patch and any yaw within ±45° (the layout of the first landings), where the
   grasp flips between the two face pairs around ±45°; like the other tasks' scattered layouts it needs far
   more training than a 2-core CPU gives in 45 minutes, and stays for GPU-sized runs.
@@ -37,6 +43,14 @@ BIN_HEIGHT = 0.06
 BLOCK_X = (-0.62, -0.38)
 BLOCK_Y = (-0.22, 0.06)
 BLOCK_YAW = 0.3
+# the default rack: slot centres in the rack's frame (rows along x, columns along y), placed at RACK_CENTRE
+RACK_CENTRE = (-0.53, -0.09)
+RACK_ROWS = (-0.055, 0.055)
+RACK_COLUMNS = (-0.1275, -0.0425, 0.0425, 0.1275)
+RACK_JITTER = 0.01  # the rack's position (m, each axis)
+RACK_YAW = 0.06  # the rack's yaw (rad)
+SLOT_JITTER = 0.006  # a block's position in its slot (m, each axis)
+SLOT_YAW = 0.15  # a block's yaw in its slot (rad)
 SCATTERED_X = (-0.64, -0.36)
 SCATTERED_Y = (-0.26, 0.08)
 SCATTERED_YAW = np.pi / 4
@@ -44,11 +58,21 @@ ENDLESS_GOAL = 50
 ENDLESS_MIN_EACH = 2
 
 
+def rack_slots(rng: np.random.Generator) -> np.ndarray:
+    """The 8 slot centres [8, 2] (base frame) of a rack placed and turned at random."""
+    centre = np.asarray(RACK_CENTRE) + rng.uniform(-RACK_JITTER, RACK_JITTER, 2)
+    yaw = rng.uniform(-RACK_YAW, RACK_YAW)
+    c, s = np.cos(yaw), np.sin(yaw)
+    local = np.array([(x, y) for x in RACK_ROWS for y in RACK_COLUMNS])
+    return centre + local @ np.array([[c, s], [-s, c]])
+
+
 class SortBlocks(Task):
     name = "sort_blocks"
     stage_names = ("red_1", "blue_1", "red_2", "blue_2")
-    version = 3  # 2: the tighter patch and yaw range became the default layout; 3: the expert retries a
-    # missed grasp at once (it used to carry the empty gripper to the bin first)
+    version = 4  # 2: the tighter patch and yaw range became the default layout; 3: the expert retries a
+    # missed grasp at once (it used to carry the empty gripper to the bin first); 4: the rack is the default
+    # layout (version 3's is :patch)
 
     def __init__(self, variant):
         super().__init__(variant)
@@ -58,10 +82,11 @@ class SortBlocks(Task):
         if variant == "distracting":
             self.blocks += ["yellow_0", "green_0"]
         self.grip_widths = {b: GRIP_WIDTH for b in self.blocks}
+        self.layout = variant if variant in ("patch", "scattered") else "rack"
         scattered = variant == "scattered"
         self.block_x = SCATTERED_X if scattered else BLOCK_X
         self.block_y = SCATTERED_Y if scattered else BLOCK_Y
-        self.block_yaw = SCATTERED_YAW if scattered else BLOCK_YAW
+        self.block_yaw = SCATTERED_YAW if scattered else (SLOT_YAW if self.layout == "rack" else BLOCK_YAW)
 
     @staticmethod
     def colour(block: str) -> str:
@@ -104,7 +129,12 @@ class SortBlocks(Task):
         self.correct_grasps = 0
         self.holding: str | None = None
         initial = [b for b in self.blocks if self.variant != "endless" or int(b.split("_")[1]) < 3]
-        xy = sample_positions(rng, len(initial), 0.075, self.block_x, self.block_y)
+        if self.layout == "rack":
+            self.slots = rack_slots(rng)
+            xy = self.slots[rng.permutation(len(self.slots))[:len(initial)]]
+            xy = xy + rng.uniform(-SLOT_JITTER, SLOT_JITTER, xy.shape)
+        else:
+            xy = sample_positions(rng, len(initial), 0.075, self.block_x, self.block_y)
         for b, p in zip(initial, xy):
             self._put_on_table(b, p, rng)
         for b in self.blocks:
@@ -159,7 +189,13 @@ class SortBlocks(Task):
             while len(self.table_blocks(colour)) < ENDLESS_MIN_EACH and spare:
                 b = spare.pop(0)
                 avoid = [(self.env.body_pos(o)[:2], 0.075) for o in self.on_table] + [(tcp[:2], 0.1)]
-                xy = sample_positions(self.rng, 1, 0.0, self.block_x, self.block_y, avoid=avoid)[0]
+                if self.layout == "rack":
+                    free = [s for s in self.slots if all(np.linalg.norm(s - c) >= r for c, r in avoid)]
+                    if not free:  # every free slot is under the gripper: restock at the next placement
+                        return
+                    xy = free[int(self.rng.integers(len(free)))] + self.rng.uniform(-SLOT_JITTER, SLOT_JITTER, 2)
+                else:
+                    xy = sample_positions(self.rng, 1, 0.0, self.block_x, self.block_y, avoid=avoid)[0]
                 self._put_on_table(b, xy, self.rng)
                 self.log("restock", b)
 

@@ -1,0 +1,87 @@
+"""Wrong-colour detours in the sort_blocks demonstrations (collect --detour): the arm hovers over a block of
+the other colour before it comes to the right one, while the recorded actions go straight to the right one."""
+
+import numpy as np
+import pytest
+
+from sage_jax.sim import make_env, make_expert
+from sage_jax.sim.collect_lib import collect
+from sage_jax.sim.rollout import expert_episode
+
+
+def _detour_rows(env, seed, rate, steps=700):
+    """Per step: recorded action, executed action, the expert's detour target (or None), and the xy of the
+    blocks on the table whose colour is not the next one."""
+    env.reset(seed=seed)
+    expert = make_expert(env, seed=seed)
+    expert.detour = rate
+    rows = []
+    for _ in range(steps):
+        a = expert.act()
+        detour = None if expert._detour is None else np.array(expert._detour["to"])
+        executed = a.copy()
+        executed[:3] += expert.executed_offset
+        task = env.task
+        wrong = [env.body_pos(b)[:2] for b in task.table_blocks() if task.colour(b) != task.expected_colour]
+        rows.append((a, executed, detour, np.array(wrong)))
+        if env.step(executed).done:
+            break
+    return expert, rows
+
+
+def test_detours_hover_over_a_wrong_block_while_the_recorded_actions_go_to_the_right_one():
+    env = make_env("sort_blocks", image_size=32)
+    try:
+        expert, rows = _detour_rows(env, 3, 1.0)
+        assert env.task.completed == 4 and not env.task.failed  # every approach detoured, and still sorted
+        starts = [s for tag, s in expert.events if tag == "detour"]
+        assert len(starts) == 4
+        for s in starts:
+            target = rows[s][2]
+            seg = [r for r in rows[s:] if r[2] is not None and np.array_equal(r[2], target)]
+            executed = np.stack([r[1][:2] for r in seg])
+            recorded = np.stack([r[0][:2] for r in seg])
+            # the executed target reaches the detour's hover point; the recorded ones stay ≥ 3 cm away from it
+            assert np.linalg.norm(executed - target[:2], axis=1).min() < 0.005
+            assert np.linalg.norm(recorded - target[:2], axis=1).min() > 0.03
+            # the detour's hover point is over a block of the other colour (within the 1 cm aim jitter)
+            assert np.abs(rows[s][3] - target[:2]).max(axis=1).min() < 0.011
+        # outside the detours the executed actions are the recorded ones
+        plain = [r for r in rows if r[2] is None]
+        assert plain and all(np.array_equal(r[0], r[1]) for r in plain)
+    finally:
+        env.close()
+
+
+def test_rate_zero_changes_nothing_and_other_experts_refuse_detours():
+    env = make_env("sort_blocks", image_size=32)
+    try:
+        plain = expert_episode(env, make_expert(env, seed=5), 5)
+        zero = expert_episode(env, make_expert(env, seed=5), 5, detour=0.0)
+        assert np.array_equal(plain["action"], zero["action"]) and zero["info"]["detours"] == 0
+        assert zero["info"]["disturbed_frames"] == 0
+        some = expert_episode(env, make_expert(env, seed=5), 5, detour=0.5)
+        assert some["info"]["success"] and some["info"]["detours"] >= 1 and some["info"]["disturbed_frames"] > 0
+        with pytest.raises(ValueError, match="probability per approach"):
+            expert_episode(env, make_expert(env, seed=5), 5, detour=1.5)
+    finally:
+        env.close()
+    env = make_env("push_buttons", image_size=32)
+    try:
+        with pytest.raises(ValueError, match="only sort_blocks"):
+            expert_episode(env, make_expert(env, seed=0), 0, detour=0.2)
+    finally:
+        env.close()
+
+
+def test_collect_records_the_detour_rate_and_keeps_it(tmp_path):
+    out = tmp_path / "ds"
+    with pytest.raises(ValueError, match="--detour is for sort_blocks"):
+        collect("push_buttons", 1, tmp_path / "pb", workers=1, image_size=32, detour=0.3, log=lambda m: None)
+    collect("sort_blocks", 1, out, workers=1, image_size=32, detour=0.5, log=lambda m: None)
+    from sage_jax.data.dataset import Dataset
+    ds = Dataset.open(out)
+    assert ds.manifest["metadata"]["detour"] == 0.5 and ds.load_episode(0).info["detours"] >= 1
+    with pytest.raises(ValueError, match="detour=0.5, not 0.0.*--detour"):
+        collect("sort_blocks", 2, out, workers=1, image_size=32, log=lambda m: None)
+    assert len(Dataset.open(out)) == 1
