@@ -22,6 +22,7 @@ import numpy as np
 from sage_jax.data.dataset import Dataset, Labels
 from sage_jax.sim import scene
 from sage_jax.sim.registry import parse_task
+from sage_jax.sim.rollout import check_detour
 
 MAX_ATTEMPTS = 5
 # collect settings that datasets made before them do not record, with the value those datasets had
@@ -122,10 +123,7 @@ def collect(task: str, episodes: int, out, workers: int = 2, image_size: int = 9
         raise ValueError(f"perturb={perturb}: expected a disturbance scale >= 0 metres (0 = none)")
     if not 0 <= near_miss <= 1:
         raise ValueError(f"near_miss={near_miss}: expected a probability per attempt in [0, 1] (0 = none)")
-    if not 0 <= detour <= 1:
-        raise ValueError(f"detour={detour}: expected a probability per approach in [0, 1] (0 = none)")
-    if detour and not expert.supports_detour:
-        raise ValueError(f"detour={detour}: the {name} expert makes no detours (flag --detour is for sort_blocks)")
+    check_detour(detour, expert, name)
     ds = _open_or_create(out, name, variant, image_size, boundary, seed, probe.spec, probe.task.version,
                          perturb, near_miss, detour)
     probe.close()

@@ -7,6 +7,15 @@ import numpy as np
 from sage_jax.sim.perturb import ActionPerturbation, NearMiss
 
 
+def check_detour(detour: float, expert, task: str) -> None:
+    """ValueError unless ``detour`` is a probability and ``expert`` makes detours (or ``detour`` is 0)."""
+    if not 0 <= detour <= 1:
+        raise ValueError(f"detour={detour}: expected a probability per approach in [0, 1] (0 = none)")
+    if detour and not expert.supports_detour:
+        raise ValueError(f"detour={detour}: the {task} expert makes no detours (only sort_blocks does; "
+                         f"flag --detour is for sort_blocks)")
+
+
 def expert_episode(env, expert, seed: int, max_steps: int | None = None, scene_seed: int | None = None,
                    perturb: float = 0.0, near_miss: float = 0.0, detour: float = 0.0) -> dict:
     """Frames, proprio, actions and per-frame stage labels of one expert episode.
@@ -21,11 +30,7 @@ def expert_episode(env, expert, seed: int, max_steps: int | None = None, scene_s
     detour: probability per approach that the expert first hovers over a block of another colour, the
     recorded actions heading for the right one (`experts.sort_blocks`; sort_blocks only). 0 = none.
     """
-    if not 0 <= detour <= 1:
-        raise ValueError(f"detour={detour}: expected a probability per approach in [0, 1] (0 = none)")
-    if detour and not expert.supports_detour:
-        raise ValueError(f"detour={detour}: the {env.spec.task} expert makes no detours (only sort_blocks does); "
-                         f"use 0")
+    check_detour(detour, expert, env.spec.task)
     expert.detour = float(detour)
     obs = env.reset(seed=seed if scene_seed is None else scene_seed)
     max_steps = max_steps or env.task.max_steps
