@@ -50,6 +50,8 @@ def demonstrations(out) -> list[str]:
         m = json.loads(p.read_text())
         meta = m.get("metadata") or {}
         source = m.get("task", task) + (f":{meta['variant']}" if meta.get("variant") else "")
+        if meta.get("placements"):
+            source += f" (ends after {int(meta['placements'])} placements)"
         eps = m.get("episodes") or []
         frames = sum(int(e.get("length", 0)) for e in eps)
         rows.append(f"| {task} | {source} | {len(eps)} | {frames:,} | {float(meta.get('perturb', 0)):g} "

@@ -10,8 +10,9 @@
 # The demonstrations are made the way RESULTS.md's readings found best for SAGE: DART-style disturbances
 # (PERTURB=0.03), near misses that are retried (NEAR_MISS=0.1), and push_buttons recorded on its clutter
 # variant (extra buttons in colours the distracting variant does not use), and sort_blocks with wrong-colour
-# detours (DETOUR=0.4). PERTURB=0 NEAR_MISS=0 DETOUR=0 TRAIN_VARIANTS= gives the clean demonstrations of the
-# earlier tables.
+# detours (DETOUR=0.4), and sort_blocks recorded on its endless variant cut after 6 placements (PLACEMENTS=6),
+# so its demonstrations show the stage wrapping from blue_2 to red_1 that the endless protocol needs.
+# PERTURB=0 NEAR_MISS=0 DETOUR=0 TRAIN_VARIANTS= gives the clean demonstrations of the earlier tables.
 # Collect into a new OUT after the tasks or experts change: a dataset directory is appended to, not replaced.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -33,7 +34,10 @@ NEAR_MISS=${NEAR_MISS-0.1}
 DETOUR=${DETOUR-0.4}
 # task:variant names to collect the demonstrations from instead of the standard task (evaluation stays on
 # the standard and distracting variants), e.g. TRAIN_VARIANTS=push_buttons:clutter
-TRAIN_VARIANTS=${TRAIN_VARIANTS-push_buttons:clutter}
+TRAIN_VARIANTS=${TRAIN_VARIANTS-push_buttons:clutter sort_blocks:endless}
+# placements after which a demonstration of sort_blocks:endless ends (sage_jax.collect --placements; used when
+# TRAIN_VARIANTS names sort_blocks:endless): past 4, the stage wraps from blue_2 to red_1 once
+PLACEMENTS=${PLACEMENTS-6}
 # which models to train and evaluate on each task (sage: SAGE; dp: the Diffusion Policy baseline)
 METHODS=${METHODS:-"sage dp"}
 mkdir -p "$OUT"
@@ -51,9 +55,11 @@ for task in $TASKS; do
   source_task=$task
   for tv in $TRAIN_VARIANTS; do [ "${tv%%:*}" = "$task" ] && source_task=$tv; done
   detour=$([ "$task" = sort_blocks ] && echo "$DETOUR" || echo 0)
+  placements=$([ "$source_task" = sort_blocks:endless ] && echo "$PLACEMENTS" || echo 0)
   say "$task: dataset ($EPISODES episodes of $source_task) -> $data"
   $PY -m sage_jax.collect --task "$source_task" --episodes "$EPISODES" --image_size "$IMAGE_SIZE" \
-    --perturb "$PERTURB" --near_miss "$NEAR_MISS" --detour "$detour" --out "$data"
+    --perturb "$PERTURB" --near_miss "$NEAR_MISS" --detour "$detour" \
+    --placements "$placements" --out "$data"
   for method in $METHODS; do
     run="$OUT/runs/${task}_$method"
     flag=$([ "$method" = dp ] && echo "--config.model.use_state=False" || echo "")

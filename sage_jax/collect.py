@@ -32,6 +32,9 @@ _NEAR_MISS = flags.DEFINE_float("near_miss", 0.0, "probability per press, grasp 
 _DETOUR = flags.DEFINE_float("detour", 0.0, "sort_blocks: probability per approach that the arm first hovers over a "
                              "block of another colour, recorded actions heading for the right block "
                              "(sage_jax.sim.experts.sort_blocks); 0 = none")
+_PLACEMENTS = flags.DEFINE_integer("placements", 0, "sort_blocks:endless: end each episode after this many placements "
+                                  "(e.g. 6: past the 4th the demonstrations show the stage wrapping from blue_2 "
+                                  "to red_1, as the endless protocol does); 0 = the endless protocol's 50")
 
 
 def main(argv) -> None:
@@ -43,7 +46,8 @@ def main(argv) -> None:
     try:
         summary = collect(_TASK.value, _EPISODES.value, _OUT.value, workers=_WORKERS.value,
                           image_size=_IMAGE_SIZE.value, boundary=_BOUNDARY.value, seed=_SEED.value,
-                          perturb=_PERTURB.value, near_miss=_NEAR_MISS.value, detour=_DETOUR.value)
+                          perturb=_PERTURB.value, near_miss=_NEAR_MISS.value, detour=_DETOUR.value,
+                          placements=_PLACEMENTS.value)
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         sys.exit(2)

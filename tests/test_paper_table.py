@@ -29,6 +29,11 @@ def test_tables_and_kept_notes(tmp_path):
     data.joinpath("manifest.json").write_text(json.dumps({
         "task": "push_buttons", "metadata": {"variant": "clutter", "perturb": 0.03, "near_miss": 0.1},
         "episodes": [{"id": "episode_000000", "length": 1200}, {"id": "episode_000001", "length": 34}]}))
+    data = out / "data" / "sort_blocks"
+    data.mkdir(parents=True)
+    data.joinpath("manifest.json").write_text(json.dumps({
+        "task": "sort_blocks", "metadata": {"variant": "endless", "placements": 6, "detour": 0.4},
+        "episodes": [{"id": "episode_000000", "length": 563}]}))
     old = tmp_path / "RESULTS.md"
     old.write_text("# old tables\n\n| stale | 0.00 |\n\n" + paper_table.NOTES_MARK + "\n\n## Reading\n\nkept text\n")
     p = subprocess.run([sys.executable, str(ROOT / "launch" / "paper_table.py"), str(out), "--keep_notes", str(old)],
@@ -41,6 +46,7 @@ def test_tables_and_kept_notes(tmp_path):
     assert "| Diffusion Policy | 0.70 | 0.25 | 0.15 | 20 |" in text
     # the collected datasets are described from their manifests; tasks without one are left out
     assert "| push_buttons | push_buttons:clutter | 2 | 1,234 | 0.03 | 0.1 | 0 |" in text
+    assert "| sort_blocks | sort_blocks:endless (ends after 6 placements) | 1 | 563 | 0 | 0 | 0.4 |" in text
     assert "| wipe_dish | " not in text.split("## Demonstrations")[1].split("##")[0]
     assert "push_buttons (distracting)" not in text.split("Not run yet")[0]  # no results, no table
     assert "sort_blocks (standard)" in text.split("Not run yet")[1]

@@ -26,7 +26,7 @@ from sage_jax.sim.rollout import check_detour
 
 MAX_ATTEMPTS = 5
 # collect settings that datasets made before them do not record, with the value those datasets had
-UNRECORDED_SETTINGS = {"perturb": 0.0, "near_miss": 0.0, "detour": 0.0}
+UNRECORDED_SETTINGS = {"perturb": 0.0, "near_miss": 0.0, "detour": 0.0, "placements": 0}
 _WORKER: dict = {}
 
 
@@ -35,10 +35,12 @@ def episode_seed(seed: int, index: int, attempt: int = 0) -> int:
 
 
 def _init_worker(task: str, variant: str | None, image_size: int, boundary: str, perturb: float = 0.0,
-                 near_miss: float = 0.0, detour: float = 0.0) -> None:
+                 near_miss: float = 0.0, detour: float = 0.0, placements: int = 0) -> None:
     from sage_jax.sim import make_env
 
     _WORKER["env"] = make_env(task, variant, image_size=image_size)
+    if placements:
+        _WORKER["env"].task.set_goal(placements)
     _WORKER["boundary"] = boundary
     _WORKER["perturb"] = float(perturb)
     _WORKER["near_miss"] = float(near_miss)
@@ -68,11 +70,12 @@ def _format_eta(seconds: float) -> str:
 
 def _open_or_create(out: Path, task: str, variant, image_size: int, boundary: str, seed: int, env_spec,
                     task_version: int = 1, perturb: float = 0.0, near_miss: float = 0.0,
-                    detour: float = 0.0) -> Dataset:
+                    detour: float = 0.0, placements: int = 0) -> Dataset:
     # flag settings a dataset must share with this call; the task version is checked apart, since a dataset
     # that records none is version 1
     settings = {"variant": variant, "boundary": boundary, "seed": int(seed), "image_size": int(image_size),
-                "perturb": float(perturb), "near_miss": float(near_miss), "detour": float(detour)}
+                "perturb": float(perturb), "near_miss": float(near_miss), "detour": float(detour),
+                "placements": int(placements)}
     wanted = {**settings, "task_version": int(task_version)}
     if (out / "manifest.json").exists():
         ds = Dataset.open(out)
@@ -100,7 +103,7 @@ def _open_or_create(out: Path, task: str, variant, image_size: int, boundary: st
 
 def collect(task: str, episodes: int, out, workers: int = 2, image_size: int = 96,
             boundary: str = "post_placement", seed: int = 0, perturb: float = 0.0, near_miss: float = 0.0,
-            detour: float = 0.0, log: Callable[[str], None] | None = None) -> dict:
+            detour: float = 0.0, placements: int = 0, log: Callable[[str], None] | None = None) -> dict:
     """Collect (or continue collecting) ``episodes`` expert episodes of ``task[:variant]`` into ``out``.
 
     perturb: scale in metres of the disturbances of the executed TCP targets (`sage_jax.sim.perturb`);
@@ -109,6 +112,8 @@ def collect(task: str, episodes: int, out, workers: int = 2, image_size: int = 9
     retried (`sage_jax.sim.perturb.NearMiss`); the recorded actions stay the expert's. 0 = none.
     detour: probability per approach that the expert first hovers over a block of another colour, the
     recorded actions heading for the right block (`sage_jax.sim.experts.sort_blocks`; sort_blocks only).
+    placements: endless variant (sort_blocks:endless): end each episode after this many placements, so that
+    the demonstrations show the stage wrapping from the last stage to the first; 0 = the protocol's goal (50).
 
     Returns a summary: episodes written now, frames, seconds, frames/s, total episodes.
     """
@@ -124,8 +129,16 @@ def collect(task: str, episodes: int, out, workers: int = 2, image_size: int = 9
     if not 0 <= near_miss <= 1:
         raise ValueError(f"near_miss={near_miss}: expected a probability per attempt in [0, 1] (0 = none)")
     check_detour(detour, expert, name)
+    if placements:
+        if not hasattr(probe.task, "set_goal"):
+            raise ValueError(f"placements={placements}: task {name!r} has no endless variant (flag --placements is "
+                             f"for sort_blocks:endless)")
+        try:
+            probe.task.set_goal(placements)
+        except ValueError as e:
+            raise ValueError(f"{e} (flag --placements is for sort_blocks:endless)") from None
     ds = _open_or_create(out, name, variant, image_size, boundary, seed, probe.spec, probe.task.version,
-                         perturb, near_miss, detour)
+                         perturb, near_miss, detour, placements)
     probe.close()
     start = len(ds)
     todo = [(seed, i) for i in range(start, int(episodes))]
@@ -150,14 +163,14 @@ def collect(task: str, episodes: int, out, workers: int = 2, image_size: int = 9
             f"ETA {_format_eta(eta)}" + (f", {failures} expert failure(s)" if failures else ""))
 
     if workers <= 1:
-        _init_worker(name, variant, image_size, boundary, perturb, near_miss, detour)
+        _init_worker(name, variant, image_size, boundary, perturb, near_miss, detour, placements)
         for n, args in enumerate(todo, 1):
             write(n, _run_episode(args))
         _WORKER.clear()
     else:
         ctx = mp.get_context("spawn")
         with ctx.Pool(int(workers), initializer=_init_worker,
-                      initargs=(name, variant, image_size, boundary, perturb, near_miss, detour)) as pool:
+                      initargs=(name, variant, image_size, boundary, perturb, near_miss, detour, placements)) as pool:
             for n, ep in enumerate(pool.imap(_run_episode, todo), 1):
                 write(n, ep)
     seconds = time.time() - t0

@@ -194,7 +194,7 @@ def _markdown(summary: dict) -> str:
               f"| {summary['task_name']} | " + " | ".join(f"{s:.2f}" for s in summary["cumulative_success"]) + " |", ""]
     if "endless" in summary:
         e = summary["endless"]
-        lines += [f"endless: consecutive correct grasps per trial {e['correct_grasps']}, mean {e['mean']:.1f} / 50", ""]
+        lines += [f"endless: consecutive correct grasps per trial {e['correct_grasps']}, mean {e['mean']:.1f} / {e.get('goal', 50)}", ""]
     if "inject" in summary:
         i = summary["inject"]
         lines += [f"state injection {i['sequence']}: {i['matches']}/{i['segments']} grasps/presses followed the "
@@ -271,7 +271,8 @@ def evaluate(policy, task: str, trials: int = 20, out=None, *, video: bool = Fal
     }
     if endless:
         g = [r.get("correct_grasps", 0) for r in per_trial]
-        summary["endless"] = {"correct_grasps": g, "mean": float(np.mean(g)) if g else 0.0, "goal": 50}
+        summary["endless"] = {"correct_grasps": g, "mean": float(np.mean(g)) if g else 0.0,
+                              "goal": int(getattr(env.task, "goal", 50))}
     if inject is not None:
         segs = sum(len(r["achieved"]) for r in per_trial)
         matches = sum(r["matches"] for r in per_trial)

@@ -5,7 +5,9 @@ many went in, and with several blocks of each colour on the table the views at e
 (or blue) grasp look alike. Grasping a block of the wrong colour is a wrong-order failure.
 
 ``endless``: the table is restocked after every placement to keep >= 2 red and >= 2 blue
-blocks; the trial counts consecutive correct grasps until the first wrong one or 50.
+blocks; the trial counts consecutive correct grasps until the first wrong one or 50 (``goal``).
+Demonstrations of it end earlier (`sage_jax.collect --placements N` sets ``goal``): after the 4th placement
+the stage wraps from blue_2 to red_1, a transition the standard task's demonstrations never show.
 
 Layouts:
 - default (and ``:distracting``, ``:endless``): a rack of 2 x 4 slots in front of the bin, 11 cm by 8.5 cm
@@ -77,6 +79,7 @@ class SortBlocks(Task):
     def __init__(self, variant):
         super().__init__(variant)
         self.max_steps = 6000 if variant == "endless" else 500
+        self.goal = ENDLESS_GOAL  # endless: the placements that end a trial (set_goal)
         n = 4 if variant == "endless" else 3
         self.blocks = [f"{c}_{i}" for c in ("red", "blue") for i in range(n)]
         if variant == "distracting":
@@ -87,6 +90,16 @@ class SortBlocks(Task):
         self.block_x = SCATTERED_X if scattered else BLOCK_X
         self.block_y = SCATTERED_Y if scattered else BLOCK_Y
         self.block_yaw = SCATTERED_YAW if scattered else (SLOT_YAW if self.layout == "rack" else BLOCK_YAW)
+
+    def set_goal(self, placements: int) -> None:
+        """Endless variant: end an episode after ``placements`` correct placements (the protocol's 50 by default)."""
+        if self.variant != "endless":
+            raise ValueError(f"placements={placements}: only the endless variant (sort_blocks:endless) ends after "
+                             f"a number of placements, not sort_blocks{':' + self.variant if self.variant else ''}")
+        if not 1 <= int(placements) <= ENDLESS_GOAL:
+            raise ValueError(f"placements={placements}: expected 1..{ENDLESS_GOAL}")
+        self.goal = int(placements)
+        self.max_steps = min(6000, 150 * self.goal + 300)
 
     @staticmethod
     def colour(block: str) -> str:
@@ -103,7 +116,7 @@ class SortBlocks(Task):
     @property
     def done(self) -> bool:
         if self.variant == "endless":
-            return self.failed or self.completed >= ENDLESS_GOAL
+            return self.failed or self.completed >= self.goal
         return super().done
 
     def objects_xml(self) -> str:
