@@ -355,8 +355,12 @@ def test_eseries_500hz_remote_control_check_and_servoL():
         servo = emu.events.events("servoL", since=t_begin)
         assert len(servo) == 250
         assert 0.0015 < float(np.median(np.diff([e.t for e in servo]))) < 0.0025
+        # RTDE streamed at 500 Hz: the controller clock moves 2 ms a packet. On loaded cores the client can
+        # read every other packet (median step 4 ms was seen), so the steps are multiples of 2 ms, the
+        # smallest is 2 ms (a 125 Hz CB3 stream steps 8 ms)
         steps = np.diff(np.unique(ts))
-        assert float(np.median(steps)) == pytest.approx(0.002, abs=1e-6)  # RTDE streamed at 500 Hz
+        assert float(steps.min()) == pytest.approx(0.002, abs=1e-6)
+        assert np.allclose(steps / 0.002, np.round(steps / 0.002), atol=1e-3)
         assert _wait(lambda: r.getActualTCPPose()[1] - start[1] > 0.012, 1.0)
         c.stopScript()
         assert _wait(lambda: not c.isProgramRunning(), 1.0)
