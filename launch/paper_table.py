@@ -3,7 +3,9 @@
     python launch/paper_table.py results/paper [--keep_notes RESULTS.md] > RESULTS.md.new
 
 With --keep_notes, everything of that file from the NOTES_MARK line on (the readings written by hand) is
-appended after the tables, so regenerating the tables does not lose them.
+appended after the tables, so regenerating the tables does not lose them. Its tables are kept too where OUT
+holds nothing to replace them: a table whose results are missing from OUT (say, OUT holds one task's rerun
+only), and the demonstrations and training-time rows of datasets and runs OUT does not hold.
 """
 
 import json
@@ -39,13 +41,47 @@ def kept_notes(path) -> list[str]:
     return lines[lines.index(NOTES_MARK):] if NOTES_MARK in lines else []
 
 
-def demonstrations(out) -> list[str]:
+def old_sections(path) -> dict[str, list[str]]:
+    """The tables part of an earlier RESULTS.md (before NOTES_MARK): each "## heading" with its lines."""
+    p = Path(path) if path else None
+    if p is None or not p.exists():
+        return {}
+    lines = p.read_text().splitlines()
+    lines = lines[:lines.index(NOTES_MARK)] if NOTES_MARK in lines else lines
+    sections, name = {}, None
+    for line in lines:
+        if line.startswith("## "):
+            name = line[3:].strip()
+            sections[name] = []
+        elif name is not None:
+            sections[name].append(line)
+    return sections
+
+
+def kept_rows(old: list[str], first_cells: set[str]) -> list[str]:
+    """Rows of an old table whose first cell is in ``first_cells``."""
+    return [line for line in old if line.startswith("| ") and line.split("|")[1].strip() in first_cells]
+
+
+def kept_table(old: dict, heading: str) -> list[str]:
+    """An old section, marked as kept ([] if the old file has none)."""
+    if heading not in old:
+        return []
+    note = "Kept from the previous RESULTS.md: the results folder holds no results for this table."
+    body = [line for line in old[heading] if line != note]  # kept once more: marked once
+    while body and not body[-1].strip():
+        body = body[:-1]
+    return [f"## {heading}", *body, "", note, ""]
+
+
+def demonstrations(out, old: dict | None = None) -> list[str]:
     """A table of each task's collected dataset: what it was recorded on, its size, and the collection flags
     (from the dataset's manifest.json; [] when no dataset was collected yet)."""
     rows = []
     for task in TASKS:
         p = Path(out) / "data" / task / "manifest.json"
         if not p.exists():
+            rows += kept_rows((old or {}).get("Demonstrations", []), {task})
             continue
         m = json.loads(p.read_text())
         meta = m.get("metadata") or {}
@@ -73,17 +109,21 @@ def shown_when_missing(label: str) -> bool:
 
 def main(out, keep_notes=None):
     out = Path(out)
+    old = old_sections(keep_notes)
     missing = []
     lines = ["# Simulation results (launch/paper_table.sh)", "",
              "Per-stage cumulative success: the share of trials that completed stages 1..i in order "
              "(20 trials per cell unless noted).", ""]
-    lines += demonstrations(out)
+    lines += demonstrations(out, old)
     for task in TASKS:
         for variant in ("standard", "distracting"):
             rows = [(label, load(out / "eval" / f"{task}_{m}_{variant}")) for m, label in METHODS]
             rows = [(row_label(label, r), r) for label, r in rows if r is not None or shown_when_missing(label)]
             if not any(r for _, r in rows):
-                missing.append(f"{task} ({variant})")
+                kept = kept_table(old, f"{task} ({variant})")
+                if not kept:
+                    missing.append(f"{task} ({variant})")
+                lines += kept
                 continue
             names = next(r for _, r in rows if r)["stage_names"]
             lines += [f"## {task} ({variant})", "", "| method | " + " | ".join(names) + " | trials |",
@@ -100,16 +140,20 @@ def main(out, keep_notes=None):
             lines.append("")
     rows = [(label, load(out / "eval" / f"sort_blocks_{m}_endless")) for m, label in METHODS]
     rows = [(row_label(label, r), r) for label, r in rows]
+    endless_heading = "sort_blocks endless (consecutive correct grasps, goal 50)"
     if any(r for _, r in rows):
-        lines += ["## sort_blocks endless (consecutive correct grasps, goal 50)", "", "| method | per trial | mean |",
-                  "|---|---|---|"]
+        lines += [f"## {endless_heading}", "", "| method | per trial | mean |", "|---|---|---|"]
         for label, r in rows:
             if r:
                 lines.append(f"| {label} | {r['endless']['correct_grasps']} | {r['endless']['mean']:.1f} |")
         lines.append("")
+    else:
+        lines += kept_table(old, endless_heading)
     lines += ["## Training time", "", "| run | steps | minutes (last sitting) | steps/s (median of the log) |",
               "|---|---|---|---|"]
-    for p in sorted((out / "runs").glob("*/TRAIN_SECONDS_LAST_SITTING")):
+    runs = sorted((out / "runs").glob("*/TRAIN_SECONDS_LAST_SITTING"))
+    rows = {}
+    for p in runs:
         steps, rate = "?", "?"
         metrics = p.parent / "metrics.jsonl"
         if metrics.exists():
@@ -118,7 +162,11 @@ def main(out, keep_notes=None):
                            if isinstance(r.get("steps_per_s"), (int, float)) and r["steps_per_s"] > 0)
             steps = max((int(r.get("step", 0)) for r in recs), default="?")
             rate = f"{rates[len(rates) // 2]:.2f} (fastest {rates[-1]:.2f})" if rates else "?"
-        lines.append(f"| {p.parent.name} | {steps} | {int(p.read_text().strip()) / 60:.1f} | {rate} |")
+        rows[p.parent.name] = f"| {p.parent.name} | {steps} | {int(p.read_text().strip()) / 60:.1f} | {rate} |"
+    # the rows of runs OUT does not hold stay as the earlier file had them
+    for row in kept_rows(old.get("Training time", []), {f"{t}_{m}" for t in TASKS for m, _ in METHODS}):
+        rows.setdefault(row.split("|")[1].strip(), row)
+    lines += [rows[name] for name in sorted(rows)]
     if missing:
         lines += ["", "Not run yet (rerun `bash launch/paper_table.sh`; it continues where it stopped): "
                   + ", ".join(missing) + "."]

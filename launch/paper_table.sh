@@ -88,7 +88,8 @@ for task in $TASKS; do
     done
   done
 done
-# the tables are regenerated; the readings below RESULTS.md's notes mark are kept
+# the tables are regenerated; the readings below RESULTS.md's notes mark are kept, and so are the tables,
+# datasets and runs whose results OUT does not hold (e.g. after TASKS=sort_blocks into a new OUT)
 $PY launch/paper_table.py "$OUT" --keep_notes RESULTS.md > RESULTS.md.new
 mv RESULTS.md.new RESULTS.md
 say "wrote RESULTS.md"

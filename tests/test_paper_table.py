@@ -56,3 +56,42 @@ def test_tables_and_kept_notes(tmp_path):
     old.write_text("# no mark\nkept text\n")
     assert paper_table.kept_notes(old) == []
     assert paper_table.kept_notes(tmp_path / "missing.md") == []
+
+
+def test_a_rerun_of_one_task_keeps_the_other_tasks_tables(tmp_path):
+    # the full results: push_buttons and wipe_dish tables, their datasets and runs
+    full = tmp_path / "full"
+    _result(full / "eval" / "push_buttons_sage_standard", [1.0, 0.95, 0.9], w=1.0)
+    _result(full / "eval" / "wipe_dish_sage_standard", [0.9, 0.8, 0.6], w=1.0)
+    for task in ("push_buttons", "wipe_dish"):
+        (full / "data" / task).mkdir(parents=True)
+        (full / "data" / task / "manifest.json").write_text(json.dumps({
+            "task": task, "metadata": {}, "episodes": [{"id": "episode_000000", "length": 10}]}))
+        run = full / "runs" / f"{task}_sage"
+        run.mkdir(parents=True)
+        (run / "TRAIN_SECONDS_LAST_SITTING").write_text("600")
+    results = tmp_path / "RESULTS.md"
+    results.write_text(paper_table_text(full, None) + "\n" + paper_table.NOTES_MARK + "\n\nkept text\n")
+    # a later OUT holds a push_buttons rerun only
+    part = tmp_path / "part"
+    _result(part / "eval" / "push_buttons_sage_standard", [0.5, 0.4, 0.3], w=1.0)
+    (part / "runs" / "push_buttons_sage").mkdir(parents=True)
+    (part / "runs" / "push_buttons_sage" / "TRAIN_SECONDS_LAST_SITTING").write_text("1200")
+    text = paper_table_text(part, results)
+    assert "| SAGE, w = 1 | 0.50 | 0.40 | 0.30 | 20 |" in text and "| 1.00 | 0.95 | 0.90 |" not in text
+    wipe = text.split("## wipe_dish (standard)")[1].split("\n## ")[0]
+    assert "| SAGE, w = 1 | 0.90 | 0.80 | 0.60 | 20 |" in wipe and "Kept from the previous RESULTS.md" in wipe
+    assert "wipe_dish (standard)" not in text.split("Not run yet")[1]  # kept, not missing
+    demos = text.split("## Demonstrations")[1].split("\n## ")[0]
+    assert "| push_buttons | push_buttons | 1 | 10 |" in demos and "| wipe_dish | wipe_dish | 1 | 10 |" in demos
+    timing = text.split("## Training time")[1].split("\n\n")[1]
+    assert "| push_buttons_sage | ? | 20.0 | ? |" in timing and "| wipe_dish_sage | ? | 10.0 | ? |" in timing
+    assert text.rstrip().endswith("kept text")
+    # regenerating from the result keeps the same text: the kept tables are marked once
+    results.write_text(text)
+    assert paper_table_text(part, results) == text
+
+
+def paper_table_text(out, keep):
+    args = [sys.executable, str(ROOT / "launch" / "paper_table.py"), str(out)] + (["--keep_notes", str(keep)] if keep else [])
+    return subprocess.run(args, capture_output=True, text=True, check=True).stdout
