@@ -38,6 +38,11 @@ TRAIN_VARIANTS=${TRAIN_VARIANTS-push_buttons:clutter sort_blocks:endless}
 # placements after which a demonstration of sort_blocks:endless ends (sage_jax.collect --placements; used when
 # TRAIN_VARIANTS names sort_blocks:endless): past 4, the stage wraps from blue_2 to red_1 once
 PLACEMENTS=${PLACEMENTS-6}
+# training steps per task where they differ from the config's, as task=steps (both methods alike), e.g.
+# TRAIN_STEPS=sort_blocks=9000: sort_blocks' 6-placement demonstrations hold 84k frames, 1.5x the others',
+# and SAGE at 9000 steps (about 37 minutes alone on 2 cores) made 0.90 at the last stage against 0.75 at
+# 6000 (RESULTS.md, 2026-12-20). The tables' runs are 6000 steps, so none is the default yet.
+TRAIN_STEPS=${TRAIN_STEPS-}
 # which models to train and evaluate on each task (sage: SAGE; dp: the Diffusion Policy baseline)
 METHODS=${METHODS:-"sage dp"}
 mkdir -p "$OUT"
@@ -63,6 +68,7 @@ for task in $TASKS; do
   for method in $METHODS; do
     run="$OUT/runs/${task}_$method"
     flag=$([ "$method" = dp ] && echo "--config.model.use_state=False" || echo "")
+    for ts in $TRAIN_STEPS; do [ "${ts%%=*}" = "$task" ] && flag="$flag --config.train.steps=${ts#*=}"; done
     if [ -f "$run/offline_eval.json" ] || [ -f "$run/TRAINED" ]; then
       say "$task/$method: trained (skip)"
     else
