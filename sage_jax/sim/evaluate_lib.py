@@ -140,7 +140,7 @@ def run_trial(env, policy, seed: int, max_steps: int, inject: Sequence[int] | No
         "seed": int(seed),
         "stages_completed": int(completed),
         "failed": bool(failed or policy_error),
-        "success": bool(done and not failed and not policy_error and completed >= task.num_stages),
+        "success": bool(task.succeeded and not policy_error),
         "steps": len(truth),
         "seconds": time.time() - t0,
         "failure_reason": policy_error or task.failure_reason,
@@ -272,7 +272,7 @@ def evaluate(policy, task: str, trials: int = 20, out=None, *, video: bool = Fal
     if endless:
         g = [r.get("correct_grasps", 0) for r in per_trial]
         summary["endless"] = {"correct_grasps": g, "mean": float(np.mean(g)) if g else 0.0,
-                              "goal": int(getattr(env.task, "goal", 50))}
+                              "goal": int(env.task.goal)}
     if inject is not None:
         segs = sum(len(r["achieved"]) for r in per_trial)
         matches = sum(r["matches"] for r in per_trial)

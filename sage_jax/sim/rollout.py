@@ -52,10 +52,8 @@ def expert_episode(env, expert, seed: int, max_steps: int | None = None, scene_s
         obs = res.obs
         if res.done:
             break
-    _, completed, failed, done = env.status()
-    # an endless episode cut after fewer placements than stages (collect --placements) succeeds at its goal
-    needed = min(env.task.num_stages, int(getattr(env.task, "goal", env.task.num_stages)))
-    success = bool(done and not failed and completed >= needed)
+    _, completed, failed, _ = env.status()
+    success = bool(env.task.succeeded)
     return {
         "rgb": {"camera0": np.stack(rgb)},
         "proprio": np.stack(proprio).astype(np.float32),

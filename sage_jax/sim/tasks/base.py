@@ -83,6 +83,16 @@ class Task:
     def done(self) -> bool:
         return self.failed or self.completed >= self.num_stages or self.done_flag
 
+    @property
+    def stages_needed(self) -> int:
+        """Stages an episode must complete in order to succeed."""
+        return self.num_stages
+
+    @property
+    def succeeded(self) -> bool:
+        """The episode ended with ``stages_needed`` stages completed and nothing done out of order."""
+        return self.done and not self.failed and self.completed >= self.stages_needed
+
     def fail(self, reason: str) -> None:
         if not self.strict:
             if not self.events or self.events[-1][:2] != ("wrong", reason):

@@ -114,6 +114,11 @@ class SortBlocks(Task):
         return int(self.completed % 4) if self.variant == "endless" else super().stage
 
     @property
+    def stages_needed(self) -> int:
+        # endless: its goal, which a demonstration cut after fewer placements (collect --placements) reaches first
+        return self.goal if self.variant == "endless" else self.num_stages
+
+    @property
     def done(self) -> bool:
         if self.variant == "endless":
             return self.failed or self.completed >= self.goal
