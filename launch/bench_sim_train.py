@@ -9,6 +9,7 @@ stretch of a shared machine falls on all of them alike):
   sage             the config as it is (train.vision_grad_frames from configs/sim_cpu.py)
   sage_all_frames  the same with train.vision_grad_frames=0 (the encoder differentiated on every frame)
   dp               the Diffusion Policy baseline (model.use_state=False: window 1, two frames a sample)
+  sage_bf16        the config with model.matmul_dtype=bfloat16 (bfloat16 operands, float32 sums)
 
 Inputs are random tensors of push_buttons' shapes (64 x 64 wrist images, 7-D proprio and action as
 10-D with the 6-D rotation, 3 stages). The training loop adds little to the step (its batches are built
@@ -48,8 +49,10 @@ def variant_config(name: str):
         c.train.vision_grad_frames = 0
     elif name == "dp":
         c.model.use_state = False
+    elif name == "sage_bf16":
+        c.model.matmul_dtype = "bfloat16"
     elif name != "sage":
-        raise ValueError(f"--variants: unknown variant {name!r}; expected sage, sage_all_frames or dp")
+        raise ValueError(f"--variants: unknown variant {name!r}; expected sage, sage_all_frames, dp or sage_bf16")
     return c
 
 
