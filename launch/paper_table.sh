@@ -38,11 +38,13 @@ TRAIN_VARIANTS=${TRAIN_VARIANTS-push_buttons:clutter sort_blocks:endless}
 # placements after which a demonstration of sort_blocks:endless ends (sage_jax.collect --placements; used when
 # TRAIN_VARIANTS names sort_blocks:endless): past 4, the stage wraps from blue_2 to red_1 once
 PLACEMENTS=${PLACEMENTS-6}
-# training steps per task where they differ from the config's, as task=steps (both methods alike), e.g.
-# TRAIN_STEPS=sort_blocks=9000: sort_blocks' 6-placement demonstrations hold 84k frames, 1.5x the others',
-# and SAGE at 9000 steps (about 37 minutes alone on 2 cores) made 0.90 at the last stage against 0.75 at
-# 6000 (RESULTS.md, 2026-12-20). The tables' runs are 6000 steps, so none is the default yet.
-TRAIN_STEPS=${TRAIN_STEPS-}
+# training steps per task where they differ from the config's, as task=steps (both methods alike; empty:
+# the config's 6000 for every task). sort_blocks and wipe_dish train for 9000. On sort_blocks (whose
+# 6-placement demonstrations hold 84k frames, 1.5x the others') SAGE made 0.90 at the last stage against 0.75
+# at 6000, and on wipe_dish 0.95 against 0.85 (RESULTS.md, 2026-12-20). A 9000-step SAGE run takes 36-47
+# minutes on 2 cores, depending on the machine's speed that day. A run marked TRAINED is skipped whatever
+# its steps: the training-time table of RESULTS.md shows each run's steps.
+TRAIN_STEPS=${TRAIN_STEPS-sort_blocks=9000 wipe_dish=9000}
 # which models to train and evaluate on each task (sage: SAGE; dp: the Diffusion Policy baseline)
 METHODS=${METHODS:-"sage dp"}
 mkdir -p "$OUT"
