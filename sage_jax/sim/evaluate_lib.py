@@ -134,7 +134,7 @@ def run_trial(env, policy, seed: int, max_steps: int, inject: Sequence[int] | No
         obs = res.obs
         if res.done and inject is None:  # with injection the trial runs through the whole sequence
             break
-    stage, completed, failed, done = env.status()
+    _, completed, failed, _ = env.status()
     task = env.task
     result = {
         "seed": int(seed),

@@ -116,7 +116,7 @@ class SortBlocks(Task):
     @property
     def stages_needed(self) -> int:
         # endless: its goal, which a demonstration cut after fewer placements (collect --placements) reaches first
-        return self.goal if self.variant == "endless" else self.num_stages
+        return self.goal if self.variant == "endless" else super().stages_needed
 
     @property
     def done(self) -> bool:
