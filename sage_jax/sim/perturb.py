@@ -90,6 +90,11 @@ class NearMiss:
     actions stay the expert's, aimed at the target, and the stage labels stay on the stage whose attempt
     failed. The expert plans from the simulator's state, so it sees the miss and tries again. With
     `ActionPerturbation` as well, its offset adds to the miss's and may now and then cancel part of it.
+
+    A missed grasp is recorded as the expert's close and rise too, although a policy then learns to close
+    30-40 mm off the block now and then. Recording that close and rise as the open gripper held at the block
+    instead was tried on sort_blocks: the policy then opened just after grasps that held and dropped the
+    block, and the last stage fell from 0.90 to 0.80 (RESULTS.md, 2026-12-21).
     """
 
     def __init__(self, rate: float, seed: int, tags=tuple(NEAR_MISS)):
