@@ -45,6 +45,8 @@ PLACEMENTS=${PLACEMENTS-6}
 # minutes on 2 cores, depending on the machine's speed that day. A run marked TRAINED is skipped whatever
 # its steps: the training-time table of RESULTS.md shows each run's steps.
 TRAIN_STEPS=${TRAIN_STEPS-sort_blocks=9000 wipe_dish=9000}
+# extra sage_jax.train flags for every run, e.g. TRAIN_FLAGS=--config.train.skip_missed_actions=True
+TRAIN_FLAGS=${TRAIN_FLAGS-}
 # which models to train and evaluate on each task (sage: SAGE; dp: the Diffusion Policy baseline)
 METHODS=${METHODS:-"sage dp"}
 mkdir -p "$OUT"
@@ -71,6 +73,7 @@ for task in $TASKS; do
     run="$OUT/runs/${task}_$method"
     flag=$([ "$method" = dp ] && echo "--config.model.use_state=False" || echo "")
     for ts in $TRAIN_STEPS; do [ "${ts%%=*}" = "$task" ] && flag="$flag --config.train.steps=${ts#*=}"; done
+    flag="$flag $TRAIN_FLAGS"
     if [ -f "$run/offline_eval.json" ] || [ -f "$run/TRAINED" ]; then
       say "$task/$method: trained (skip)"
     else

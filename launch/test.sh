@@ -15,6 +15,7 @@ for f in "${realtime[@]}"; do ignore+=(--ignore "$f"); done
 # These drive real-time loops (125/500 Hz) on 2 shared cores; a test that misses a deadline once is
 # rerun up to twice (reported as "rerun" in the summary) -- a deterministic failure still fails.
 "${PYTEST[@]}" --reruns 2 "${realtime[@]}"; rt=$?
-"${PYTEST[@]}" tests "${ignore[@]}"; rest=$?
+# --durations: the log names the slowest tests, where the suite's time goes
+"${PYTEST[@]}" --durations=25 tests "${ignore[@]}"; rest=$?
 echo "runtime/emulator tests: exit $rt; other tests: exit $rest"
 [ $rt -eq 0 ] && [ $rest -eq 0 ]

@@ -98,6 +98,11 @@ def default_config() -> ml_collections.ConfigDict:
     # 1..stage_prev_lag_frames frames further back (teaches catching up after a missed transition)
     c.train.stage_prev_lag_prob = 0.0
     c.train.stage_prev_lag_frames = 5
+    # leave the actions of a simulated expert's missed attempts (the close, press or dip made off target,
+    # and its rise: the dataset's action_weight = 0) out of the denoiser's loss; their frames still train
+    # the state transition (sage_jax.data.sampler). On sort_blocks it was worse (last stage 0.70 against
+    # 0.90, endless 18.3 against 33.0; RESULTS.md 2026-12-21), so it is off
+    c.train.skip_missed_actions = False
     c.train.log_every = 50
     c.train.checkpoint_every = 1000
     c.train.keep_checkpoints = 3

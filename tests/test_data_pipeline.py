@@ -98,6 +98,25 @@ def test_stale_previous_stage(ramp_dataset):
         WindowSampler(ramp_dataset, [0], spec, tr, stage_prev_lag=(0.5, 0))
 
 
+def test_skip_missed_actions_gives_the_weights_of_each_chunks_frames(tmp_path):
+    ds = Dataset.create(tmp_path / "d", task="t", fps=10, stage_names=["a"], cameras={"camera0": (4, 4)})
+    T = 12
+    weight = np.ones(T, np.float32)
+    weight[5:8] = 0  # a missed attempt at frames 5-7
+    ds.append_episode(rgb={"camera0": np.zeros((T, 4, 4, 3), np.uint8)}, proprio=np.zeros((T, 7), np.float32),
+                      action=np.zeros((T, 7), np.float32), labels=Labels.from_stages([0] * T, "sim"),
+                      action_weight=weight)
+    spec = WindowSpec(window=2, n_obs_steps=2, horizon=4, n_action_steps=2, diffusion_frames=2)
+    tr = DataTransform.fit(ds, [0], "none")
+    s = WindowSampler(ds, [0], spec, tr, skip_missed_actions=True)
+    b = s.get(np.array([0, 6, 10]))
+    # the chunk observed at frame f holds the actions of frames f-1 .. f+2 (edge-clipped)
+    np.testing.assert_array_equal(b["action_weight"][1], [[1, 0, 0, 0], [0, 0, 0, 1]])  # frames 5 and 6
+    np.testing.assert_array_equal(b["action_weight"][0], np.ones((2, 4)))
+    assert b["action_weight"].shape == b["action"].shape[:3]
+    assert "action_weight" not in WindowSampler(ds, [0], spec, tr).get(np.array([6]))  # off: every action trains
+
+
 def test_sampler_requires_labels(tmp_path):
     ds = Dataset.create(tmp_path / "d", task="t", fps=10, stage_names=["a"], cameras={"camera0": (4, 4)})
     ds.append_episode(rgb={"camera0": np.zeros((3, 4, 4, 3), np.uint8)}, proprio=np.zeros((3, 7), np.float32),

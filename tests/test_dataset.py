@@ -96,3 +96,23 @@ def test_refuses_to_overwrite_and_opens_existing(tmp_path):
     assert len(make(tmp_path, exist_ok=True)) == 0
     with pytest.raises(DatasetError, match="no manifest.json"):
         Dataset.open(tmp_path / "nothing")
+
+
+def test_action_weight_round_trips_defaults_to_ones_and_bad_weights_are_refused(tmp_path):
+    ds = make(tmp_path)
+    w = np.array([1, 0, 0, 1, 1], np.float32)
+    ds.append_episode(**episode(), action_weight=w)
+    ds.append_episode(**episode(4))
+    again = Dataset.open(tmp_path / "ds")
+    np.testing.assert_array_equal(again.load_episode(0).action_weights(), w)
+    assert again.load_episode(1).action_weight is None
+    np.testing.assert_array_equal(again.load_episode(1).action_weights(), np.ones(4))
+    again.validate()
+    with pytest.raises(DatasetError, match="episode_000002.*'action_weight' holds 2.0 at frame 1"):
+        ds.append_episode(**episode(), action_weight=np.array([1, 2, 1, 1, 1], np.float32))
+    with pytest.raises(DatasetError, match="'action_weight' has 3 frames, expected 5"):
+        ds.append_episode(**episode(), action_weight=np.ones(3))
+    assert Dataset.open(tmp_path / "ds").lengths == [5, 4]  # nothing half-written
+    np.save(tmp_path / "ds" / "episodes" / "episode_000001" / "action_weight.npy", np.ones(2, np.float32))
+    with pytest.raises(DatasetError, match="episode_000001.*'action_weight' is float32\\[2\\], expected float32\\[4\\]"):
+        Dataset.open(tmp_path / "ds").load_episode(1)

@@ -8,13 +8,17 @@ Layout of a dataset directory::
         rgb_camera0.npy             # uint8 [T, H, W, 3]   (memory-mapped on load)
         proprio.npy                 # float32 [T, P]        TCP xyz (3), axis-angle (3), gripper width (1)
         action.npy                  # float32 [T, A]        target TCP pose + gripper width, base frame
+        action_weight.npy           # optional float32 [T]  weight of each action in the denoiser's loss
         info.json                   # free-form per-episode metadata (seed, success, ...)
       labels/episode_000000.npz     # stage int32 [T] (-1 = unlabeled), confidence float32 [T], source str
 
 Labels live apart from frames so relabeling never rewrites images.  Every file is
 written to a temporary name and renamed into place, and the manifest is rewritten
 atomically after each episode, so a crash never leaves a half-written episode
-listed.  Nothing here uses pickle: arrays are ``.npy``/``.npz`` loaded with
+listed.  ``action_weight`` (absent = 1 everywhere) marks recorded actions that are not the
+demonstration's (0): the simulated expert's missed attempts (`sage_jax.sim.perturb.NearMiss`), whose
+frames still train the state transition; ``train.skip_missed_actions`` leaves them out of the
+denoiser's loss.  Nothing here uses pickle: arrays are ``.npy``/``.npz`` loaded with
 ``allow_pickle=False``; metadata is JSON.
 """
 
@@ -47,10 +51,17 @@ class Episode:
     proprio: np.ndarray  # float32 [T, P]
     action: np.ndarray  # float32 [T, A]
     info: Mapping[str, Any]
+    action_weight: np.ndarray | None = None  # float32 [T] in [0, 1]; None = 1 everywhere
 
     @property
     def length(self) -> int:
         return int(self.action.shape[0])
+
+    def action_weights(self) -> np.ndarray:
+        """``action_weight``, or ones where the episode has none."""
+        if self.action_weight is None:
+            return np.ones(self.length, np.float32)
+        return np.asarray(self.action_weight, np.float32)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -107,6 +118,15 @@ def _check_array(where: str, key: str, array, dtype, ndim: int, length: int | No
         bad = int(np.argwhere(~np.isfinite(array).reshape(array.shape[0], -1).all(axis=1))[0, 0])
         raise DatasetError(f"{where}: key '{key}' holds NaN or Inf (first at frame {bad})")
     return array
+
+
+def _check_weight(where: str, weight, length: int) -> np.ndarray:
+    weight = _check_array(where, "action_weight", weight, np.float32, 1, length)
+    if weight.size and (weight.min() < 0 or weight.max() > 1):
+        t = int(np.argmax((weight < 0) | (weight > 1)))
+        raise DatasetError(f"{where}: key 'action_weight' holds {float(weight[t])} at frame {t}, expected a "
+                           f"weight in [0, 1]")
+    return weight
 
 
 class Dataset:
@@ -223,8 +243,8 @@ class Dataset:
 
     # ------------------------------------------------------------------ writing
     def append_episode(self, *, rgb: Mapping[str, np.ndarray], proprio, action, labels: Labels | None = None,
-                       info: Mapping[str, Any] | None = None) -> str:
-        """Validate and append one episode (and optionally its labels). Returns its id."""
+                       info: Mapping[str, Any] | None = None, action_weight=None) -> str:
+        """Validate and append one episode (and optionally its labels and action weights). Returns its id."""
         i = len(self)
         episode_id = f"episode_{i:06d}"
         where = f"{self.root} episode {episode_id}"
@@ -241,12 +261,16 @@ class Dataset:
             checked_rgb[cam] = _check_array(where, f"rgb/{cam}", rgb[cam], np.uint8, 4, T, shape)
         if labels is not None:
             self._check_labels(where, labels, T)
+        if action_weight is not None:
+            action_weight = _check_weight(where, action_weight, T)
         tmp = Path(tempfile.mkdtemp(dir=self.root / "episodes", prefix=f".{episode_id}."))
         try:
             for cam, frames in checked_rgb.items():
                 np.save(tmp / f"rgb_{cam}.npy", frames, allow_pickle=False)
             np.save(tmp / "proprio.npy", proprio, allow_pickle=False)
             np.save(tmp / "action.npy", action, allow_pickle=False)
+            if action_weight is not None:
+                np.save(tmp / "action_weight.npy", action_weight, allow_pickle=False)
             (tmp / "info.json").write_text(json.dumps(dict(info or {}), indent=1, default=_json_default) + "\n")
             final = self.root / "episodes" / episode_id
             if final.exists():  # left by a crash before the manifest was updated
@@ -331,9 +355,15 @@ class Dataset:
             if arr.dtype != dtype or arr.shape[0] != T or list(arr.shape[1:]) != list(trailing):
                 raise DatasetError(f"{where}: key '{key}' is {arr.dtype}{list(arr.shape)}, "
                                    f"expected {np.dtype(dtype)}[{T}, {', '.join(map(str, trailing))}]")
+        weight = None
+        if (d / "action_weight.npy").exists():
+            weight = load("action_weight.npy", "action_weight")
+            if weight.dtype != np.float32 or weight.shape != (T,):
+                raise DatasetError(f"{where}: key 'action_weight' is {weight.dtype}{list(weight.shape)}, "
+                                   f"expected float32[{T}]")
         info_path = d / "info.json"
         info = json.loads(info_path.read_text()) if info_path.exists() else {}
-        return Episode(episode_id, rgb, proprio, action, info)
+        return Episode(episode_id, rgb, proprio, action, info, weight)
 
     def read_labels(self, episode: int | str) -> Labels | None:
         i = self.index_of(episode)
@@ -364,6 +394,8 @@ class Dataset:
             where = f"{self.root} episode {ep.episode_id}"
             _check_array(where, "action", ep.action, np.float32, 2, ep.length, [self.action_dim])
             _check_array(where, "proprio", ep.proprio, np.float32, 2, ep.length, [self.proprio_dim])
+            if ep.action_weight is not None:
+                _check_weight(where, ep.action_weight, ep.length)
             self.read_labels(i)
 
     def __iter__(self) -> Iterator[Episode]:

@@ -16,6 +16,11 @@ previous-stage input is the label of 1..k frames further back instead of q_{t-1}
 boundary that is the same label; just after one it is the stage before the boundary, so the state
 transition also learns to catch up when its own estimate missed a transition by a few frames (in closed
 loop a policy's own press or grasp looks a little different from the demonstrator's).
+
+Missed actions (``skip_missed_actions``, off by default): each sample also holds ``action_weight``
+[diffusion_frames, horizon], the episode's ``action_weight`` at the chunk's frames (`Dataset`), which the
+denoiser's loss uses as per-action weights: actions recorded during a simulated expert's missed attempt
+(weight 0) then train nothing, while their frames still give the state targets.
 """
 
 from __future__ import annotations
@@ -49,7 +54,7 @@ class WindowSpec:
 class WindowSampler:
     def __init__(self, dataset: Dataset, episode_indices: Sequence[int], spec: WindowSpec, transform: DataTransform,
                  *, soft_label_delta: int = 0, require_labels: bool = True, initial_stage: int = 0,
-                 stage_prev_lag: tuple[float, int] = (0.0, 0)):
+                 stage_prev_lag: tuple[float, int] = (0.0, 0), skip_missed_actions: bool = False):
         if not episode_indices:
             raise DatasetError(f"{dataset.root}: no episodes to sample from")
         if spec.diffusion_frames < 1 or spec.diffusion_frames > spec.window:
@@ -64,6 +69,8 @@ class WindowSampler:
         self.num_stages = dataset.num_stages
         self.initial_stage = initial_stage
         self._episodes, self._proprio, self._action, self._q = [], [], [], []
+        self.skip_missed_actions = bool(skip_missed_actions)
+        self._weight = []
         # absolute frame: actions normalised once per episode; relative: kept as stored and converted per
         # chunk in get() (each chunk has its own reference pose)
         self._per_chunk = transform.action_frame != "absolute"
@@ -74,6 +81,8 @@ class WindowSampler:
             self._episodes.append(ep)
             self._proprio.append(transform.proprio_in(ep.proprio))
             self._action.append(np.asarray(ep.action, np.float32) if self._per_chunk else transform.action_in(ep.action))
+            if self.skip_missed_actions:
+                self._weight.append(ep.action_weights())
             labels = dataset.read_labels(int(i))
             if labels is None or np.any(labels.stage < 0):
                 if require_labels:
@@ -111,6 +120,7 @@ class WindowSampler:
         action = np.empty((n, s.diffusion_frames, s.horizon, self._action_dim), np.float32)
         q = np.empty((n, s.window, self.num_stages), np.float32)
         q_prev = np.empty((n, self.num_stages), np.float32)
+        weight = np.empty((n, s.diffusion_frames, s.horizon), np.float32) if self.skip_missed_actions else None
         for b, r in enumerate(rows):
             j, t = self.index[r]
             ep, T = self._episodes[j], self._episodes[j].length
@@ -126,11 +136,17 @@ class WindowSampler:
             else:
                 q_prev[b] = self._q[j][first]
             for k, frame in enumerate(win[-s.diffusion_frames:]):
-                chunk = self._action[j][chunk_frames(frame, s.n_obs_steps, s.horizon, T)]
+                rows_k = chunk_frames(frame, s.n_obs_steps, s.horizon, T)
+                chunk = self._action[j][rows_k]
                 if self._per_chunk:  # the chunk's targets in the frame of the TCP pose observed at `frame`
                     chunk = self.transform.action_in(chunk, ep.proprio[max(frame, 0)])
                 action[b, k] = chunk
-        return {"images": images, "proprio": proprio, "action": action, "stage": q, "stage_prev": q_prev}
+                if weight is not None:
+                    weight[b, k] = self._weight[j][rows_k]
+        out = {"images": images, "proprio": proprio, "action": action, "stage": q, "stage_prev": q_prev}
+        if weight is not None:
+            out["action_weight"] = weight
+        return out
 
     def batch(self, seed: int, step: int, batch_size: int, shard: tuple[int, int] = (0, 1)) -> dict:
         """The batch of ``step``; ``shard=(i, n)`` returns the i-th of n equal slices (one per host)."""

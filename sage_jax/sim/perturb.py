@@ -95,6 +95,13 @@ class NearMiss:
     30-40 mm off the block now and then. Recording that close and rise as the open gripper held at the block
     instead was tried on sort_blocks: the policy then opened just after grasps that held and dropped the
     block, and the last stage fell from 0.90 to 0.80 (RESULTS.md, 2026-12-21).
+
+    `off_target` says, after each ``offset``, whether this step is the failed attempt itself (the close,
+    press or dip made off target, and the rise after it). The collector writes it into the episode's
+    ``action_weight`` (0 there), so that training can leave those actions out of the denoiser's loss
+    (``train.skip_missed_actions``) while their frames still train the state transition. On sort_blocks
+    that was worse too (last stage 0.70 against 0.90, more time-outs; RESULTS.md, 2026-12-21, second
+    sitting), so it is off by default.
     """
 
     def __init__(self, rate: float, seed: int, tags=tuple(NEAR_MISS)):
@@ -110,7 +117,9 @@ class NearMiss:
         self._until = -1  # the expert segment index after which the miss is released
         self._seen = -1  # the last expert segment index looked at
         self._step = 0
+        self._attempt = -1  # the expert segment index of the missed attempt itself
         self.misses = 0
+        self.off_target = False  # this step is the missed attempt or the rise after it
 
     @property
     def active(self) -> bool:
@@ -119,6 +128,7 @@ class NearMiss:
     def offset(self, expert) -> np.ndarray:
         """The offset for this control step's executed action (and advance by one step), given the
         expert (a `WaypointExpert`) after its ``act`` of this step."""
+        self.off_target = False
         if self.rate == 0:
             return np.zeros(3)
         index = expert.segment_index
@@ -135,9 +145,10 @@ class NearMiss:
                     self._offset = np.array([np.cos(angle), np.sin(angle), 0.0]) * length
                 else:
                     self._offset = np.array([0.0, 0.0, length])
-                self._until, self._step = index + 2, 0
+                self._until, self._attempt, self._step = index + 2, index + 1, 0
                 self.misses += 1
         if not self.active:
             return np.zeros(3)
+        self.off_target = index >= self._attempt
         self._step += 1
         return self._offset * min(1.0, self._step / NEAR_MISS_RAMP)

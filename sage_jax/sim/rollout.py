@@ -26,7 +26,8 @@ def expert_episode(env, expert, seed: int, max_steps: int | None = None, scene_s
     perturb: scale in metres of the TCP disturbances added to the executed actions (`perturb.py`);
     the recorded actions stay the expert's. 0 = none.
     near_miss: probability that a press, grasp or dip of the expert is made to miss and then retried
-    (`perturb.NearMiss`); the recorded actions stay the expert's. 0 = none.
+    (`perturb.NearMiss`); the recorded actions stay the expert's, and ``action_weight`` is 0 at the
+    steps of each missed attempt and its rise (`NearMiss.off_target`), 1 elsewhere. 0 = none.
     detour: probability per approach that the expert first hovers over a block of another colour, the
     recorded actions heading for the right one (`experts.sort_blocks`; sort_blocks only). 0 = none.
     """
@@ -36,7 +37,7 @@ def expert_episode(env, expert, seed: int, max_steps: int | None = None, scene_s
     max_steps = max_steps or env.task.max_steps
     disturb = ActionPerturbation(perturb, seed)
     miss = NearMiss(near_miss, seed)
-    rgb, proprio, action, stage = [], [], [], []
+    rgb, proprio, action, stage, weight = [], [], [], [], []
     disturbed = 0
     res = None
     for _ in range(max_steps):
@@ -47,6 +48,7 @@ def expert_episode(env, expert, seed: int, max_steps: int | None = None, scene_s
         stage.append(env.status()[0])
         executed = disturb.apply(a)
         executed[:3] += (miss.offset(expert) + expert.executed_offset).astype(np.float32)
+        weight.append(0.0 if miss.off_target else 1.0)
         disturbed += bool(np.any(executed[:3] != a[:3]))
         res = env.step(executed)
         obs = res.obs
@@ -58,6 +60,7 @@ def expert_episode(env, expert, seed: int, max_steps: int | None = None, scene_s
         "rgb": {"camera0": np.stack(rgb)},
         "proprio": np.stack(proprio).astype(np.float32),
         "action": np.stack(action).astype(np.float32),
+        "action_weight": np.asarray(weight, np.float32),
         "stage": expert.stage_labels(np.asarray(stage, np.int32)),
         "info": {"seed": int(seed), "success": success, "stages_completed": int(completed),
                  "failed": bool(failed), "steps": len(action), "task": env.spec.task,

@@ -37,7 +37,7 @@ RESUMABLE_CHANGES = ("train.steps", "train.log_every", "train.checkpoint_every",
 # Config keys added after runs were made, with the value those runs had (so they still resume).
 ADDED_KEYS = {"data.action_frame": "absolute", "model.matmul_dtype": "float32", "model.vision.remat": False,
               "train.ema": True, "train.stage_prev_lag_prob": 0.0, "train.stage_prev_lag_frames": 5,
-              "train.vision_grad_frames": 0}
+              "train.vision_grad_frames": 0, "train.skip_missed_actions": False}
 
 
 class NonFiniteLossError(RuntimeError):
@@ -117,7 +117,8 @@ def train_and_evaluate(config, workdir) -> dict:
                             soft_label_delta=delta_frames(float(config.data.soft_label_delta_s), dataset.fps),
                             require_labels=model_spec.use_state, initial_stage=int(config.data.initial_stage),
                             stage_prev_lag=(float(config.train.stage_prev_lag_prob),
-                                            int(config.train.stage_prev_lag_frames)))
+                                            int(config.train.stage_prev_lag_frames)),
+                            skip_missed_actions=bool(config.train.skip_missed_actions))
     assets = build_assets(config, dataset, transform, model_spec, train_eps, val_eps)
 
     batch_size = int(config.train.batch_size)

@@ -111,10 +111,22 @@ def compute_loss(params, batch, rng, step, *, model: SAGE, schedule: diffusion.S
     timesteps = jax.random.randint(k_t, (actions.shape[0],), 0, schedule.num_train_timesteps)
     noisy = diffusion.add_noise(schedule, actions, noise, timesteps)
     out = epsilon(model, params, noisy, timesteps, cond.reshape(b * n_diff, d))
-    l_diff = jnp.mean((out - diffusion.denoiser_target(cfg.prediction_type, actions, noise)) ** 2)
+    l_diff = diffusion_loss(out, diffusion.denoiser_target(cfg.prediction_type, actions, noise),
+                            None if "action_weight" not in batch else batch["action_weight"].reshape(actions.shape[:2]))
     loss = l_state + cfg.lambda2 * l_diff
     metrics.update(loss=loss, diffusion_loss=l_diff)
     return loss, metrics
+
+
+def diffusion_loss(output, target, weight=None):
+    """The denoiser's squared error (DESIGN §4, L_diffusion), averaged over the chunk's actions and their
+    dimensions; with ``weight`` [N, horizon] a weighted mean over the actions (weight 0: the action trains
+    nothing; a batch with no weight at all gives 0)."""
+    err = (output - target) ** 2
+    if weight is None:
+        return jnp.mean(err)
+    weight = weight.astype(err.dtype)
+    return jnp.sum(jnp.mean(err, axis=-1) * weight) / jnp.maximum(jnp.sum(weight), 1.0)
 
 
 def make_train_step(model: SAGE, schedule: diffusion.Schedule, tx: optax.GradientTransformation, cfg: LossConfig,
