@@ -153,7 +153,8 @@ def collect(task: str, episodes: int, out, workers: int = 2, image_size: int = 9
     def write(n: int, ep: dict) -> None:
         nonlocal frames, failures
         ds.append_episode(rgb=ep["rgb"], proprio=ep["proprio"], action=ep["action"],
-                          action_weight=ep.get("action_weight"), labels=Labels.from_stages(ep["stage"], "sim"), info=ep["info"])
+                          action_weight=ep.get("action_weight"), labels=Labels.from_stages(ep["stage"], "sim"),
+                          info=ep["info"])
         frames += len(ep["action"])
         failures += 0 if ep["info"]["success"] else 1
         dt = time.time() - t0
