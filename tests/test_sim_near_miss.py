@@ -30,6 +30,12 @@ def _run(env, seed, miss, steps, perturb=None):
     return expert, a, x, tcp, stage
 
 
+def _runs(w):
+    """(start, end) of each run of zeros in w."""
+    edges = np.diff(np.concatenate([[1.0], w, [1.0]]))
+    return list(zip(np.flatnonzero(edges < 0), np.flatnonzero(edges > 0)))
+
+
 def test_rate_zero_misses_nothing_and_bad_values_are_refused():
     env = make_env("push_buttons", image_size=32)
     miss = NearMiss(0.0, 1)
@@ -101,14 +107,7 @@ def test_near_miss_episodes_still_succeed_and_record_their_misses(task):
     for ep in eps:
         w = ep["action_weight"]
         assert w.shape == (len(ep["action"]),) and set(np.unique(w)) <= {0.0, 1.0}
-        starts = np.flatnonzero(np.diff(np.concatenate([[1.0], w])) < 0)
-        assert len(starts) == ep["info"]["near_misses"] and w[0] == 1 and w[-1] == 1
-
-
-def _runs(w):
-    """(start, end) of each run of zeros in w."""
-    edges = np.diff(np.concatenate([[1.0], w, [1.0]]))
-    return list(zip(np.flatnonzero(edges < 0), np.flatnonzero(edges > 0)))
+        assert len(_runs(w)) == ep["info"]["near_misses"] and w[0] == 1 and w[-1] == 1
 
 
 def test_the_weight_0_steps_of_a_missed_grasp_are_its_close_and_rise_not_the_held_grasps():
@@ -120,13 +119,14 @@ def test_the_weight_0_steps_of_a_missed_grasp_are_its_close_and_rise_not_the_hel
     for ep in eps:
         grip = ep["action"][:, 6]
         open_w, closed_w = grip.max(), grip.min()
-        for a, b in _runs(ep["action_weight"]):
-            runs += 1
-            # the run starts at the close (the recorded command is open just before it), then holds it closed
+        missed = _runs(ep["action_weight"])
+        runs += len(missed)
+        for a, _ in missed:
+            # the run starts at the close itself: the recorded command is open just before it, closed at it
             assert grip[a - 1] > (open_w + closed_w) / 2 > grip[a]
         # every close of a grasp that held (the gripper stays shut) keeps weight 1 from its first step
         shut = grip < (open_w + closed_w) / 2
         close_steps = np.flatnonzero(shut[1:] & ~shut[:-1]) + 1
         held = [t for t in close_steps if ep["action_weight"][t] == 1]
-        assert len(held) == len(close_steps) - len(_runs(ep["action_weight"])) == 4  # the 4 placements
+        assert len(held) == len(close_steps) - len(missed) == 4  # the 4 placements
     assert runs >= 1

@@ -349,18 +349,14 @@ class Dataset:
         rgb = {cam: load(f"rgb_{cam}.npy", f"rgb/{cam}") for cam in self.cameras}
         # Cheap structural checks (shape/dtype) on every load; value checks are done at append time
         # and by `validate()`.
+        weight = load("action_weight.npy", "action_weight") if (d / "action_weight.npy").exists() else None
         for key, arr, dtype, trailing in [("action", action, np.float32, [self.action_dim]),
                                           ("proprio", proprio, np.float32, [self.proprio_dim])] + [
-                (f"rgb/{c}", rgb[c], np.uint8, list(self.cameras[c])) for c in self.cameras]:
+                (f"rgb/{c}", rgb[c], np.uint8, list(self.cameras[c])) for c in self.cameras] + (
+                [] if weight is None else [("action_weight", weight, np.float32, [])]):
             if arr.dtype != dtype or arr.shape[0] != T or list(arr.shape[1:]) != list(trailing):
                 raise DatasetError(f"{where}: key '{key}' is {arr.dtype}{list(arr.shape)}, "
-                                   f"expected {np.dtype(dtype)}[{T}, {', '.join(map(str, trailing))}]")
-        weight = None
-        if (d / "action_weight.npy").exists():
-            weight = load("action_weight.npy", "action_weight")
-            if weight.dtype != np.float32 or weight.shape != (T,):
-                raise DatasetError(f"{where}: key 'action_weight' is {weight.dtype}{list(weight.shape)}, "
-                                   f"expected float32[{T}]")
+                                   f"expected {np.dtype(dtype)}[{', '.join(map(str, [T, *trailing]))}]")
         info_path = d / "info.json"
         info = json.loads(info_path.read_text()) if info_path.exists() else {}
         return Episode(episode_id, rgb, proprio, action, info, weight)

@@ -111,8 +111,9 @@ def compute_loss(params, batch, rng, step, *, model: SAGE, schedule: diffusion.S
     timesteps = jax.random.randint(k_t, (actions.shape[0],), 0, schedule.num_train_timesteps)
     noisy = diffusion.add_noise(schedule, actions, noise, timesteps)
     out = epsilon(model, params, noisy, timesteps, cond.reshape(b * n_diff, d))
+    weight = batch.get("action_weight")  # [B, n_diff, horizon] with train.skip_missed_actions, else absent
     l_diff = diffusion_loss(out, diffusion.denoiser_target(cfg.prediction_type, actions, noise),
-                            None if "action_weight" not in batch else batch["action_weight"].reshape(actions.shape[:2]))
+                            None if weight is None else weight.reshape(actions.shape[:2]))
     loss = l_state + cfg.lambda2 * l_diff
     metrics.update(loss=loss, diffusion_loss=l_diff)
     return loss, metrics
