@@ -43,7 +43,10 @@ def _train(workdir, dataset, **overrides):
         for p in parts[:-1]:
             node = node[p]
         node[parts[-1]] = value
-    train_and_evaluate(config, workdir)
+    result = train_and_evaluate(config, workdir)
+    if not result["finished"]:  # e.g. a SIGTERM to the session reached the loop's handler, which saves and returns
+        raise RuntimeError(f"{workdir}: the fixture's training stopped at step {result['step']} of "
+                           f"{config.train.steps}; a test on this model would fail for that alone")
     from sage_jax.training.checkpoint import Checkpointer
     ckpt = Checkpointer(workdir / "checkpoints", read_only=True)
     assets = ckpt.restore_assets(ckpt.latest_step())
@@ -52,13 +55,18 @@ def _train(workdir, dataset, **overrides):
 
 
 AMBIGUITY_STEPS = 1200  # ~1000 steps are needed before the denoiser follows the stage
+# SAGE's steps are made cheaper, for the suite's longest setup (19 minutes for the two models in the CI log
+# of 2026-12-21): the encoder learns from the last 2 frames of each window (as configs/sim_cpu.py), and 3 of
+# the window's 6 frames train the denoiser. That is 0.26 s a step here against 0.59 s with every frame in
+# both; at 1200 such steps test_ambiguity's SAGE chunk error was 0.66 of the mode spread (bound 0.7), so the
+# fixture takes 1600.
+CHEAPER_SAGE = {"train.vision_grad_frames": 2, "train.diffusion_frames": 3, "train.steps": 1600}
 
 
 @pytest.fixture(scope="session")
 def trained_sage(tmp_path_factory, synthetic_dataset):
     """A tiny SAGE trained on the synthetic ambiguity data (shared by the tests that need a checkpoint)."""
-    return _train(tmp_path_factory.mktemp("sage"), synthetic_dataset, **{"train.steps": AMBIGUITY_STEPS,
-                                                                        "train.eval_episodes": 0})
+    return _train(tmp_path_factory.mktemp("sage"), synthetic_dataset, **{"train.eval_episodes": 0, **CHEAPER_SAGE})
 
 
 @pytest.fixture(scope="session")

@@ -49,14 +49,14 @@ def test_weight_zero_chunks_train_the_state_transition_and_not_the_denoiser():
                                              schedule=diffusion.make_schedule(100), cfg=cfg)
         return jax.value_and_grad(fn, has_aux=True)(p)
 
-    (_, m_none), g_none = grads(params, batch)
+    # weights of ones against zeros: one compilation (a batch without the key is another program, ~35 s
+    # here; that ones equal no weight is the loss's own test above)
     (_, m_ones), g_ones = grads(params, {**batch, "action_weight": np.ones((B, 1, SPEC.horizon), np.float32)})
     (loss_zero, m_zero), g_zero = grads(params, {**batch, "action_weight": np.zeros((B, 1, SPEC.horizon),
                                                                                     np.float32)})
-    np.testing.assert_allclose(m_ones["diffusion_loss"], m_none["diffusion_loss"], rtol=1e-5)
-    assert float(m_none["diffusion_loss"]) > 0 and float(m_zero["diffusion_loss"]) == 0.0
+    assert float(m_ones["diffusion_loss"]) > 0 and float(m_zero["diffusion_loss"]) == 0.0
     # the frames still train the state transition: the loss is the state loss alone, and it has a gradient
-    np.testing.assert_allclose(m_zero["state_loss"], m_none["state_loss"], rtol=1e-6)
+    np.testing.assert_allclose(m_zero["state_loss"], m_ones["state_loss"], rtol=1e-6)
     np.testing.assert_allclose(loss_zero, m_zero["state_loss"], rtol=1e-6)
     assert max(float(jnp.abs(x).max()) for x in jax.tree.leaves(g_zero["state_transition"])) > 0
     assert all(float(jnp.abs(x).max()) == 0 for x in jax.tree.leaves(g_zero["noise_predictor"]))
