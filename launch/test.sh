@@ -15,7 +15,13 @@ for f in "${realtime[@]}"; do ignore+=(--ignore "$f"); done
 # These drive real-time loops (125/500 Hz) on 2 shared cores; a test that misses a deadline once is
 # rerun up to twice (reported as "rerun" in the summary) -- a deterministic failure still fails.
 "${PYTEST[@]}" --reruns 2 "${realtime[@]}"; rt=$?
+# The rest is bound by XLA compilation, which uses one core: two pytest-xdist workers keep both busy
+# (SAGE_TEST_WORKERS=0 runs them in this process). --dist loadgroup keeps the tests of one xdist_group
+# (those on the trained-model fixtures) in one worker, so the models are trained once.
 # --durations: the log names the slowest tests, where the suite's time goes
-"${PYTEST[@]}" --durations=25 tests "${ignore[@]}"; rest=$?
+workers=${SAGE_TEST_WORKERS:-2}
+xdist=()
+[ "$workers" -gt 0 ] && xdist=(-n "$workers" --dist loadgroup)
+"${PYTEST[@]}" "${xdist[@]}" --durations=25 tests "${ignore[@]}"; rest=$?
 echo "runtime/emulator tests: exit $rt; other tests: exit $rest"
 [ $rt -eq 0 ] && [ $rest -eq 0 ]

@@ -26,6 +26,8 @@ flags.DEFINE_string("task", "push_buttons", "task[:variant], e.g. push_buttons o
 flags.DEFINE_string("seeds", "0:6", "Trial scene seeds: START:STOP, or a comma-separated list.")
 flags.DEFINE_string("out", "trial_trace.json", "Output JSON.")
 flags.DEFINE_float("guidance_scale", None, "Classifier-free guidance w (default: the checkpoint's).")
+flags.DEFINE_integer("steps_per_chunk", 0, "Sample a chunk every this many steps, as sage_jax.evaluate's flag "
+                     "(0: the checkpoint's n_action_steps).")
 
 
 def main(argv):
@@ -47,13 +49,13 @@ def main(argv):
     rows = []
     try:
         for seed in seeds:
-            rows.append(trace(env, policy, seed))
+            rows.append(trace(env, policy, seed, steps_per_chunk=FLAGS.steps_per_chunk))
             print(json.dumps(rows[-1]), flush=True)
     finally:
         env.close()
     with open(FLAGS.out, "w") as f:
         json.dump({"checkpoint": FLAGS.checkpoint, "step": policy.checkpoint_step, "task": FLAGS.task,
-                   "guidance_scale": policy.sampling.guidance_scale,
+                   "guidance_scale": policy.sampling.guidance_scale, "steps_per_chunk": FLAGS.steps_per_chunk,
                    "trials": rows}, f, indent=1)
     print(f"wrote {FLAGS.out}")
 

@@ -33,6 +33,8 @@ _STEP = flags.DEFINE_integer("step", None, "checkpoint step to evaluate (default
 _GUIDANCE = flags.DEFINE_float("guidance_scale", None, "classifier-free guidance w (default: the checkpoint's; "
                                "0 = the state-conditioned branch alone)")
 _INFER_STEPS = flags.DEFINE_integer("inference_steps", None, "denoising steps per chunk (default: the checkpoint's)")
+_STEPS_PER_CHUNK = flags.DEFINE_integer("steps_per_chunk", 0, "sample a chunk every this many steps "
+                                        "(1..n_action_steps; 0 = the checkpoint's n_action_steps)")
 _WEIGHTS_DTYPE = flags.DEFINE_enum("weights_dtype", "float32", list(WEIGHTS_DTYPES),
                                    "noise predictor conv weights at inference (bfloat16, int8: faster chunks on CPU; "
                                    "sage_jax.models.precision)")
@@ -70,7 +72,7 @@ def main(argv) -> None:
     try:
         summary = evaluate(policy, _TASK.value, _TRIALS.value, out, video=_VIDEO.value, endless=_ENDLESS.value,
                            inject_states=_INJECT.value, max_steps=_MAX_STEPS.value, seed=_SEED.value,
-                           checkpoint=_CHECKPOINT.value)
+                           checkpoint=_CHECKPOINT.value, steps_per_chunk=_STEPS_PER_CHUNK.value)
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         sys.exit(2)

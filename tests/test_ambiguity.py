@@ -11,10 +11,15 @@ target (the target nearest to the farthest point of the chunk).
 import json
 
 import numpy as np
+import pytest
 
 from sage_jax.data.synthetic import HOME, _targets
 from sage_jax.policy import Policy
 from sage_jax.training.offline_eval import episode_predictions
+
+# the tests on the trained_sage/trained_dp session fixtures run in one pytest-xdist worker, which trains the
+# models once (launch/test.sh runs the suite with --dist loadgroup)
+pytestmark = pytest.mark.xdist_group("trained_models")
 
 
 def heading_target(chunk_xy, num_stages):

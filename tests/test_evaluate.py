@@ -42,6 +42,14 @@ def test_chunks_are_requested_every_n_action_steps(tmp_path):
                                                                    step(obs, sample_chunk=sample_chunk))[1]
     s = evaluate(policy, "push_buttons", trials=1, env=env, max_steps=12, log=lambda m: None)
     assert calls == [True, False, False, False] * 3 and s["per_trial"][0]["steps"] == 12
+    assert s["steps_per_chunk"] == 4
+    # re-planning more often (as run_robot --steps_per_chunk): a chunk every 2 steps, its first 2 rows run
+    calls.clear()
+    s = evaluate(policy, "push_buttons", trials=1, env=env, max_steps=12, log=lambda m: None, steps_per_chunk=2)
+    assert calls == [True, False] * 6 and s["steps_per_chunk"] == 2
+    for bad in (5, -1):
+        with pytest.raises(ValueError, match=r"--steps_per_chunk: .* \[1, n_action_steps=4\]"):
+            evaluate(policy, "push_buttons", trials=1, env=env, max_steps=2, log=lambda m: None, steps_per_chunk=bad)
 
 
 def test_inject_states_and_endless(tmp_path, monkeypatch):

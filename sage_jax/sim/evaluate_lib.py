@@ -4,11 +4,11 @@
     summary = evaluate(policy, "push_buttons:distracting", trials=20, out="runs/eval")
 
 Per trial: reset the scene and ``policy.reset(seed=...)`` from the trial's seed (so a trial replays alone,
-as `trial_trace` does), then every step
-``policy.step(obs, sample_chunk=...)``; a chunk is requested every ``spec.n_action_steps``
-steps and executed row by row. Writes ``results.md`` and ``results.json`` (per-stage
-cumulative success: success at stage i = share of trials that completed stages 1..i in
-order), ``timelines/trial_NNN.png`` and, with ``video``, ``videos/trial_NNN.mp4``.
+as `trial_trace` does), then every step ``policy.step(obs, sample_chunk=...)``; a chunk is requested
+every ``steps_per_chunk`` steps (default ``spec.n_action_steps``, as ``run_robot --steps_per_chunk``
+on the robot) and executed row by row. Writes ``results.md`` and ``results.json`` (per-stage
+cumulative success: success at stage i = share of trials that completed stages 1..i in order),
+``timelines/trial_NNN.png`` and, with ``video``, ``videos/trial_NNN.mp4``.
 
 Protocols: standard; ``endless`` (sort_blocks: consecutive correct grasps until the first
 wrong one or 50); ``inject_states`` (the causality test: the policy's stage input is
@@ -96,10 +96,21 @@ def _achieved(task) -> list[int]:
     return []
 
 
+def check_steps_per_chunk(steps_per_chunk: int | None, spec) -> int:
+    """The re-planning period: ``steps_per_chunk`` (None or 0: the spec's n_action_steps), checked."""
+    n = int(spec.n_action_steps)
+    if not steps_per_chunk:
+        return max(1, n)
+    if not 1 <= int(steps_per_chunk) <= n:
+        raise ValueError(f"flag --steps_per_chunk: {steps_per_chunk} out of range [1, n_action_steps={n}] "
+                         "(a chunk holds n_action_steps actions)")
+    return int(steps_per_chunk)
+
+
 def run_trial(env, policy, seed: int, max_steps: int, inject: Sequence[int] | None = None,
-              keep_frames: bool = False) -> dict:
+              keep_frames: bool = False, steps_per_chunk: int | None = None) -> dict:
     spec = policy.spec
-    n_act = max(1, int(spec.n_action_steps))
+    n_act = check_steps_per_chunk(steps_per_chunk, spec)
     obs = env.reset(seed=seed)
     env.task.strict = inject is None
     policy.reset(seed=seed)  # the trial's chunks depend on its seed alone: a trial replays by itself
@@ -205,8 +216,12 @@ def _markdown(summary: dict) -> str:
 
 def evaluate(policy, task: str, trials: int = 20, out=None, *, video: bool = False, endless: bool = False,
              inject_states=None, max_steps: int | None = None, seed: int = 0, env=None,
-             checkpoint: str | None = None, log: Callable[[str], None] | None = None) -> dict:
-    """Run ``trials`` closed-loop trials of ``policy`` on ``task[:variant]``; write results under ``out``."""
+             checkpoint: str | None = None, log: Callable[[str], None] | None = None,
+             steps_per_chunk: int | None = None) -> dict:
+    """Run ``trials`` closed-loop trials of ``policy`` on ``task[:variant]``; write results under ``out``.
+
+    ``steps_per_chunk``: sample a new chunk every this many steps (default: ``spec.n_action_steps``).
+    """
     from sage_jax.sim import make_env
 
     log = log or (lambda s: print(s, file=sys.stderr, flush=True))
@@ -223,6 +238,7 @@ def evaluate(policy, task: str, trials: int = 20, out=None, *, video: bool = Fal
         size = int(cam[0]) if cam is not None and int(cam[0]) == int(cam[1]) else 96
         env = make_env(name, variant, image_size=size)
     check_spec(policy.spec, env.spec)
+    steps_per_chunk = check_steps_per_chunk(steps_per_chunk, policy.spec)
     inject = parse_inject_states(inject_states, env.spec.num_stages)
     max_steps = int(max_steps or env.task.max_steps)
     out = Path(out) if out is not None else None
@@ -234,7 +250,8 @@ def evaluate(policy, task: str, trials: int = 20, out=None, *, video: bool = Fal
     task_name = name if variant is None else f"{name}:{variant}"
     t_start = time.time()
     for i in range(int(trials)):
-        r = run_trial(env, policy, evaluation_seed(seed, i), max_steps, inject, keep_frames=video and out is not None)
+        r = run_trial(env, policy, evaluation_seed(seed, i), max_steps, inject, keep_frames=video and out is not None,
+                      steps_per_chunk=steps_per_chunk)
         if out is not None:
             title = (f"{task_name} trial {i} seed {r['seed']}: {r['stages_completed']}/{env.spec.num_stages} stages"
                      + (f", failed: {r['failure_reason']}" if r["failed"] else ""))
@@ -257,7 +274,7 @@ def evaluate(policy, task: str, trials: int = 20, out=None, *, video: bool = Fal
     summary = {
         "task": name, "variant": variant, "task_name": task_name, "checkpoint": checkpoint,
         "protocol": "endless" if endless else ("inject_states" if inject is not None else "standard"),
-        "trials": int(trials), "seed": int(seed), "max_steps": max_steps,
+        "trials": int(trials), "seed": int(seed), "max_steps": max_steps, "steps_per_chunk": steps_per_chunk,
         "stage_names": list(env.spec.stage_names),
         "cumulative_success": cumulative_success(completed, env.spec.num_stages) if not endless else
         cumulative_success([min(c, env.spec.num_stages) for c in completed], env.spec.num_stages),

@@ -31,8 +31,8 @@ def _close_attempt(env, step: int) -> dict:
             "yaw_off_deg": round(float(np.degrees(off)), 1)}
 
 
-def trace(env, policy, seed: int) -> dict:
-    """One trial of ``policy`` on scene ``seed`` of ``env``, traced."""
+def trace(env, policy, seed: int, steps_per_chunk: int | None = None) -> dict:
+    """One trial of ``policy`` on scene ``seed`` of ``env``, traced (``steps_per_chunk`` as in `evaluate`)."""
     from sage_jax.sim.evaluate_lib import run_trial
     from sage_jax.sim.tasks import push_buttons as pb
 
@@ -50,7 +50,7 @@ def trace(env, policy, seed: int) -> dict:
 
     env.step = logged
     try:
-        r = run_trial(env, policy, seed, env.task.max_steps)
+        r = run_trial(env, policy, seed, env.task.max_steps, steps_per_chunk=steps_per_chunk)
     finally:
         env.step = step
     row = {"seed": seed, "stages_completed": r["stages_completed"], "failure_reason": r["failure_reason"],
