@@ -5,6 +5,8 @@ Paper values without published numbers are chosen here and documented:
   train.lambda2       = 1.0   weight of the diffusion loss against the state loss (both are O(1) at init).
   diffusion.p_drop    = 0.2   probability of conditioning on e_t instead of m_t in training (CFG dropout).
   diffusion.guidance_scale = 1.0  w in ε̃ = ε(m) + w (ε(m) − ε(e)).
+  diffusion.guidance_min_noise = 0.0  guidance at every denoising step, as the paper (an extension: > 0 guides only
+                                      the steps at timesteps >= that share of the chain, diffusion.guidance_at).
 """
 
 from __future__ import annotations
@@ -72,6 +74,7 @@ def default_config() -> ml_collections.ConfigDict:
     c.diffusion.prediction_type = "epsilon"
     c.diffusion.inference_steps = 10
     c.diffusion.guidance_scale = 1.0
+    c.diffusion.guidance_min_noise = 0.0
     c.diffusion.p_drop = 0.2
 
     c.train = ml_collections.ConfigDict()

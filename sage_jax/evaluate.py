@@ -32,6 +32,9 @@ _SEED = flags.DEFINE_integer("seed", 0, "base seed of the trial scenes")
 _STEP = flags.DEFINE_integer("step", None, "checkpoint step to evaluate (default: the latest)")
 _GUIDANCE = flags.DEFINE_float("guidance_scale", None, "classifier-free guidance w (default: the checkpoint's; "
                                "0 = the state-conditioned branch alone)")
+_GUIDANCE_MIN_NOISE = flags.DEFINE_float("guidance_min_noise", None, "guide only the denoising steps at timesteps >= "
+                                         "this share of the chain (0 = every step, the paper's; default: the "
+                                         "checkpoint's)")
 _INFER_STEPS = flags.DEFINE_integer("inference_steps", None, "denoising steps per chunk (default: the checkpoint's)")
 _STEPS_PER_CHUNK = flags.DEFINE_integer("steps_per_chunk", 0, "sample a chunk every this many steps "
                                         "(1..n_action_steps; 0 = the checkpoint's n_action_steps)")
@@ -61,11 +64,13 @@ def main(argv) -> None:
         sys.exit(2)
     from sage_jax.policy_api import check_sampling_overrides
     try:
-        check_sampling_overrides(_GUIDANCE.value, _INFER_STEPS.value, prefix="--")
+        check_sampling_overrides(_GUIDANCE.value, _INFER_STEPS.value, prefix="--",
+                                 guidance_min_noise=_GUIDANCE_MIN_NOISE.value)
     except ValueError as e:
         raise app.UsageError(f"flag {e}") from e
     policy = Policy.load(_CHECKPOINT.value, step=_STEP.value, guidance_scale=_GUIDANCE.value,
-                         inference_steps=_INFER_STEPS.value, weights_dtype=_WEIGHTS_DTYPE.value)
+                         inference_steps=_INFER_STEPS.value, weights_dtype=_WEIGHTS_DTYPE.value,
+                         guidance_min_noise=_GUIDANCE_MIN_NOISE.value)
     out = _OUT.value or str(Path(_CHECKPOINT.value) / "eval" / (_TASK.value.replace(":", "_")
                                                                + ("_endless" if _ENDLESS.value else "")
                                                                + ("_inject" if _INJECT.value else "")))

@@ -27,6 +27,7 @@ from sage_jax.training import images as image_ops
 class SamplingConfig:
     crop: int
     guidance_scale: float = 1.0
+    guidance_min_noise: float = 0.0  # guide only the steps with t >= this share of the timesteps (0: all)
     inference_steps: int = 10
     sampler: str = "ddim"
     clip: bool = True
@@ -83,7 +84,7 @@ def policy_step(model: SAGE, schedule: diffusion.Schedule, params, carry, observ
     agnostic = e if model.spec.use_state else None
     chunk = sample_actions(model, params, schedule, m, agnostic, rng, guidance_scale=cfg.guidance_scale,
                            num_inference_steps=cfg.inference_steps, sampler=cfg.sampler, clip=cfg.clip,
-                           prediction_type=cfg.prediction_type)
+                           prediction_type=cfg.prediction_type, guidance_min_noise=cfg.guidance_min_noise)
     return carry, probs, chunk
 
 

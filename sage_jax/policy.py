@@ -50,11 +50,13 @@ class Policy:
     # ------------------------------------------------------------------ loading
     @classmethod
     def load(cls, checkpoint, *, step: int | None = None, guidance_scale: float | None = None,
-             inference_steps: int | None = None, seed: int = 0, weights_dtype: str = "float32") -> "Policy":
-        """``weights_dtype="bfloat16"`` stores the noise predictor's conv kernels in bfloat16, ``"int8"`` its
-        large ones in int8 and the rest in bfloat16 (faster chunks on CPU, see `sage_jax.models.precision`);
-        the default keeps the checkpoint's float32 weights."""
-        check_sampling_overrides(guidance_scale, inference_steps)
+             inference_steps: int | None = None, seed: int = 0, weights_dtype: str = "float32",
+             guidance_min_noise: float | None = None) -> "Policy":
+        """``guidance_scale``, ``inference_steps``, ``guidance_min_noise``: overrides of the checkpoint's
+        sampling settings (None: the checkpoint's). ``weights_dtype="bfloat16"`` stores the noise predictor's
+        conv kernels in bfloat16, ``"int8"`` its large ones in int8 and the rest in bfloat16 (faster chunks on
+        CPU, see `sage_jax.models.precision`); the default keeps the checkpoint's float32 weights."""
+        check_sampling_overrides(guidance_scale, inference_steps, guidance_min_noise=guidance_min_noise)
         precision.check_weights_dtype(weights_dtype)
         ckpt = Checkpointer(find_checkpoint_dir(checkpoint), read_only=True)
         step = ckpt.latest_step() if step is None else step
@@ -72,6 +74,8 @@ class Policy:
         sampling = SamplingConfig(
             crop=crop,
             guidance_scale=float(d["guidance_scale"] if guidance_scale is None else guidance_scale),
+            guidance_min_noise=float(d.get("guidance_min_noise", 0.0) if guidance_min_noise is None
+                                     else guidance_min_noise),
             inference_steps=int(d["inference_steps"] if inference_steps is None else inference_steps),
             sampler=str(d["sampler"]), clip=bool(d["clip_sample"]),
             initial_stage=int(config["data"].get("initial_stage", 0)),

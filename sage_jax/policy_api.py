@@ -76,10 +76,14 @@ class PolicyLike(Protocol):
         """
 
 
-def check_sampling_overrides(guidance_scale=None, inference_steps=None, prefix: str = "") -> None:
+def check_sampling_overrides(guidance_scale=None, inference_steps=None, prefix: str = "",
+                             guidance_min_noise=None) -> None:
     """Validate overrides of a checkpoint's sampling settings (None = keep the checkpoint's); the
     ValueError names the setting as ``prefix + name`` (callers with flags pass ``prefix="--"``)."""
     if guidance_scale is not None and not (np.isfinite(guidance_scale) and guidance_scale >= 0):
         raise ValueError(f"{prefix}guidance_scale: {guidance_scale}, expected a finite value >= 0")
+    if guidance_min_noise is not None and not 0 <= guidance_min_noise < 1:
+        raise ValueError(f"{prefix}guidance_min_noise: {guidance_min_noise}, expected 0 <= value < 1 (the share of "
+                         "the denoising chain, from its noisy end, left unguided is 1 - value; 0 = guide every step)")
     if inference_steps is not None and inference_steps < 1:
         raise ValueError(f"{prefix}inference_steps: {inference_steps}, expected >= 1")

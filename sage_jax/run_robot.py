@@ -64,6 +64,8 @@ flags.DEFINE_string("sim_task", None, "Sim task (default: the checkpoint's task)
 flags.DEFINE_integer("sim_seed", 0, "Sim scene seed.")
 flags.DEFINE_bool("emulate", False, "ur5: start an emulated UR controller at --robot_ip backed by the sim scene.")
 flags.DEFINE_float("guidance_scale", None, "Classifier-free guidance w (default: the checkpoint's).")
+flags.DEFINE_float("guidance_min_noise", None, "Guide only the denoising steps at timesteps >= this share of the "
+                   "chain (0 = every step; default: the checkpoint's).")
 flags.DEFINE_integer("inference_steps", None, "Denoising steps per chunk (default: the checkpoint's).")
 flags.DEFINE_enum("weights_dtype", "float32", list(WEIGHTS_DTYPES),
                   "Noise predictor conv weights at inference (bfloat16, int8: faster action chunks on a "
@@ -100,7 +102,7 @@ def main(argv):
                     emulate=FLAGS.emulate, watchdog_hz=FLAGS.watchdog_hz,
                     rt_priority=FLAGS.rt_priority, servo_process=FLAGS.servo_process,
                     guidance_scale=FLAGS.guidance_scale, inference_steps=FLAGS.inference_steps,
-                    weights_dtype=FLAGS.weights_dtype)
+                    weights_dtype=FLAGS.weights_dtype, guidance_min_noise=FLAGS.guidance_min_noise)
     result = run(cfg, log=lambda *a: print(*a, flush=True))
     if FLAGS.summary_json:
         with open(FLAGS.summary_json, "w") as f:

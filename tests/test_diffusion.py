@@ -92,6 +92,37 @@ def test_guided_epsilon():
     np.testing.assert_allclose(diffusion.guided_epsilon(em, ee, 2.0), [2.0, 0.0])
 
 
+def test_guidance_interval_guides_the_noisy_steps_and_the_last_ones_land_on_the_stage_prediction():
+    """Two x0 oracles stand for the branches: the state branch answers x0_m, the agnostic one x0_e. Guided
+    at every step, DDIM lands on x0_m + w (x0_m − x0_e), past the state branch's chunk (a block w times the
+    distance between the branches' answers off); guided only at t >= 50, the unguided low-noise steps end
+    on x0_m itself."""
+    s = diffusion.make_schedule(100)
+    x0_m = jnp.full((1, 16, 2), 0.2)
+    x0_e = jnp.full((1, 16, 2), -0.1)
+    w = 1.5
+
+    def sample(min_noise):
+        min_t = diffusion.guidance_min_timestep(s, min_noise)
+
+        def eps_fn(x, t):
+            em = diffusion.epsilon_from_output(s, "sample", x, x0_m, t)
+            ee = diffusion.epsilon_from_output(s, "sample", x, x0_e, t)
+            return diffusion.guided_epsilon(em, ee, diffusion.guidance_at(t, w, min_t))
+
+        return np.asarray(jax.jit(lambda x: diffusion.sample_ddim(s, eps_fn, x, 10, clip=False))(
+            jax.random.normal(jax.random.PRNGKey(0), x0_m.shape)))
+
+    np.testing.assert_allclose(sample(0.0), x0_m + w * (x0_m - x0_e), atol=1e-4)  # 0.65: overshoots 0.2
+    np.testing.assert_allclose(sample(0.5), x0_m, atol=1e-4)
+    steps = diffusion.ddim_timesteps(100, 10)
+    assert [float(diffusion.guidance_at(jnp.int32(t), w, 50)) for t in steps] == [w] * 5 + [0.0] * 5
+    assert diffusion.guidance_min_timestep(s, 0.0) == 0 and diffusion.guidance_at(3, w, 0) == w
+    for bad in (-0.1, 1.0):
+        with pytest.raises(ValueError, match="guidance_min_noise: .* expected 0 <= value < 1"):
+            diffusion.guidance_min_timestep(s, bad)
+
+
 @pytest.mark.parametrize("t", [0, 37, 99])
 def test_sample_prediction_converts_to_the_forward_noise(t):
     """prediction_type='sample': an output equal to the true x0 converts to exactly the ε that noised it

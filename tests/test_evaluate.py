@@ -158,23 +158,26 @@ def test_trial_trace_reports_where_the_policy_went():
 
 
 def test_evaluate_overrides_guidance_and_denoising_steps(tmp_path):
-    """--guidance_scale / --inference_steps replace the checkpoint's sampling settings, --weights_dtype its UNet weights'
-    precision, and the results say so."""
+    """--guidance_scale / --inference_steps / --guidance_min_noise replace the checkpoint's sampling settings,
+    --weights_dtype its UNet weights' precision, and the results say so."""
     from pathlib import Path
 
     fixture = Path(__file__).resolve().parents[1] / "tests" / "fixtures" / "push_buttons_scene0"
     r = subprocess.run([sys.executable, "-m", "sage_jax.evaluate", "--checkpoint", str(fixture), "--task",
                         "push_buttons", "--trials", "1", "--max_steps", "8", "--guidance_scale", "0.5",
-                        "--inference_steps", "3", "--weights_dtype", "bfloat16", "--out", str(tmp_path / "eval")],
+                        "--inference_steps", "3", "--weights_dtype", "bfloat16", "--guidance_min_noise", "0.4",
+                        "--out", str(tmp_path / "eval")],
                        capture_output=True, text=True)
     assert r.returncode == 0, r.stderr[-2000:]
     summary = json.loads((tmp_path / "eval" / "results.json").read_text())
     assert summary["sampling"]["guidance_scale"] == 0.5 and summary["sampling"]["inference_steps"] == 3
-    assert summary["weights_dtype"] == "bfloat16"
-    assert "guidance w: 0.5, denoising steps: 3, weights: bfloat16" in (tmp_path / "eval" / "results.md").read_text()
-    r = subprocess.run([sys.executable, "-m", "sage_jax.evaluate", "--checkpoint", str(fixture), "--task",
-                        "push_buttons", "--guidance_scale=-1"], capture_output=True, text=True)
-    assert r.returncode != 0 and "--guidance_scale" in r.stderr
+    assert summary["sampling"]["guidance_min_noise"] == 0.4 and summary["weights_dtype"] == "bfloat16"
+    assert ("guidance w: 0.5, denoising steps: 3, guided steps: t >= 0.4 of the chain, a chunk every 8 steps, "
+            "weights: bfloat16") in (tmp_path / "eval" / "results.md").read_text()
+    for flag in ("--guidance_scale=-1", "--guidance_min_noise=1"):
+        r = subprocess.run([sys.executable, "-m", "sage_jax.evaluate", "--checkpoint", str(fixture), "--task",
+                            "push_buttons", flag], capture_output=True, text=True)
+        assert r.returncode != 0 and flag.split("=")[0] + ":" in r.stderr, r.stderr[-500:]
 
 
 def test_a_trial_replays_alone_as_it_ran_in_an_evaluation():

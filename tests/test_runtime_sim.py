@@ -117,7 +117,8 @@ def test_sim_flag_errors_are_clear(tmp_path):
     res = run(cfg, policy=policy, backend=backend, camera=camera, env=env, log=lambda *a: None)
     assert res.exit_code == 2 and "--inject_states" in res.message
     for field, value, flag in (("guidance_scale", -0.5, "--guidance_scale"), ("inference_steps", 0, "--inference_steps"),
-                               ("weights_dtype", "float16", "--weights_dtype")):
+                               ("weights_dtype", "float16", "--weights_dtype"),
+                               ("guidance_min_noise", 1.0, "--guidance_min_noise")):
         env, backend, policy, camera, cfg = _setup(tmp_path)
         setattr(cfg, field, value)
         res = run(cfg, policy=policy, backend=backend, camera=camera, env=env, log=lambda *a: None)

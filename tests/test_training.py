@@ -123,6 +123,18 @@ def test_config_typo_is_rejected(tmp_path, synthetic_dataset):
     assert out.returncode != 0 and "stpes" in out.stderr
 
 
+def test_bad_sampling_settings_in_the_config_are_rejected_before_training(synthetic_dataset):
+    from configs_loader import load_config
+    from sage_jax.training.builder import model_spec_from_config
+
+    model_spec_from_config(load_config("tiny.py"), synthetic_dataset)  # the defaults pass
+    for key, value in (("guidance_min_noise", 1.0), ("guidance_scale", -1.0), ("inference_steps", 0)):
+        config = load_config("tiny.py")
+        config.diffusion[key] = value
+        with pytest.raises(ValueError, match=rf"diffusion\.{key}: {value}, expected"):
+            model_spec_from_config(config, synthetic_dataset)
+
+
 def test_missing_dataset_is_a_clear_error(tmp_path):
     out = run(TRAIN + ["--workdir", str(tmp_path / "w"), f"--config.dataset={tmp_path / 'nope'}"], check=False)
     assert out.returncode != 0 and "not a sage_jax dataset (no manifest.json)" in out.stderr

@@ -92,6 +92,23 @@ def guided_epsilon(eps_state, eps_agnostic, guidance_scale):
     return eps_state + guidance_scale * (eps_state - eps_agnostic)
 
 
+def guidance_at(t, guidance_scale: float, min_timestep: int):
+    """The guidance scale w of the denoising step at timestep ``t``: w where t >= min_timestep, else 0
+    (ε(m_t) alone). ``min_timestep = 0`` guides every step, as the paper does; a guidance interval
+    (Kynkäänniemi et al., 2024) leaves the low-noise steps, which refine the chunk, unguided."""
+    if min_timestep <= 0:
+        return guidance_scale
+    return jnp.where(t >= min_timestep, guidance_scale, 0.0)
+
+
+def guidance_min_timestep(schedule: Schedule, guidance_min_noise: float) -> int:
+    """The first guided timestep of `guidance_at` for a guidance interval given as a share of the
+    training timesteps (0: every step; 0.5: the noisier half of the chain)."""
+    if not 0.0 <= guidance_min_noise < 1.0:
+        raise ValueError(f"guidance_min_noise: {guidance_min_noise}, expected 0 <= value < 1")
+    return int(round(guidance_min_noise * schedule.num_train_timesteps))
+
+
 def predict_x0(schedule: Schedule, x, eps, t, clip: bool = True):
     abar = schedule.alphas_cumprod[t]
     x0 = (x - jnp.sqrt(1.0 - abar) * eps) / jnp.sqrt(abar)

@@ -170,17 +170,19 @@ FILM_PRECOMPUTE_MAX_BYTES = 32 << 20
 
 def sample_actions(model: SAGE, params, schedule: diffusion.Schedule, cond_state, cond_agnostic, rng, *,
                    guidance_scale: float, num_inference_steps: int, sampler: str = "ddim", clip: bool = True,
-                   prediction_type: str = "epsilon"):
+                   prediction_type: str = "epsilon", guidance_min_noise: float = 0.0):
     """Sample normalised action chunks [B, horizon, A] conditioned on m_t (and e_t for guidance).
 
     With ``cond_agnostic`` given and ``guidance_scale`` != 0 both branches run in one batched UNet call
-    per denoising step and are combined by `diffusion.guided_epsilon`.
+    per denoising step and are combined by `diffusion.guided_epsilon`; with ``guidance_min_noise`` > 0
+    only the steps at timesteps >= that share of the training timesteps are guided (`diffusion.guidance_at`).
     """
     s = model.spec
     b = cond_state.shape[0]
     rng_init, rng_chain = jax.random.split(rng)
     x_init = jax.random.normal(rng_init, (b, s.horizon, s.action_dim), jnp.float32)
     guided = cond_agnostic is not None and guidance_scale != 0.0
+    min_t = diffusion.guidance_min_timestep(schedule, guidance_min_noise)
     cond = jnp.concatenate([cond_state, cond_agnostic], 0) if guided else cond_state
 
     def prepare_films(ts):
@@ -195,7 +197,7 @@ def sample_actions(model: SAGE, params, schedule: diffusion.Schedule, cond_state
         out = epsilon(model, params, xb, jnp.full((xb.shape[0],), t, jnp.int32), cond, step_films)
         eps = diffusion.epsilon_from_output(schedule, prediction_type, xb, out, t)
         if guided:
-            return diffusion.guided_epsilon(eps[:b], eps[b:], guidance_scale)
+            return diffusion.guided_epsilon(eps[:b], eps[b:], diffusion.guidance_at(t, guidance_scale, min_t))
         return eps
 
     if sampler == "ddim":

@@ -67,6 +67,7 @@ class RunConfig:
     servo_process: bool = True  # ur5: run the servo loop in its own process (False: a thread of this one)
     switch_interval: float = 0.0005  # sys.setswitchinterval while running (GIL hand-over latency)
     guidance_scale: Optional[float] = None  # CFG w; None = the checkpoint's
+    guidance_min_noise: Optional[float] = None  # guided share of the denoising chain; None = the checkpoint's
     inference_steps: Optional[int] = None  # denoising steps per chunk; None = the checkpoint's
     weights_dtype: str = "float32"  # noise predictor conv weights at inference ('bfloat16', 'int8': faster chunks on CPU)
 
@@ -143,7 +144,8 @@ def _validate(cfg: RunConfig, injected_scene: bool = False) -> None:
     if cfg.temporal_ensemble < 0:
         raise ValueError(f"--temporal_ensemble: {cfg.temporal_ensemble}, expected >= 0 (0 = off)")
     from sage_jax.policy_api import check_sampling_overrides
-    check_sampling_overrides(cfg.guidance_scale, cfg.inference_steps, prefix="--")
+    check_sampling_overrides(cfg.guidance_scale, cfg.inference_steps, prefix="--",
+                             guidance_min_noise=cfg.guidance_min_noise)
     from sage_jax.models.precision import check_weights_dtype
     check_weights_dtype(cfg.weights_dtype, name="--weights_dtype")
 
@@ -157,7 +159,7 @@ def _load_policy(cfg: RunConfig):
         raise ValueError(f"--checkpoint: cannot load policies, sage_jax.policy is missing ({e})") from e
     try:
         return Policy.load(cfg.checkpoint, guidance_scale=cfg.guidance_scale, inference_steps=cfg.inference_steps,
-                           weights_dtype=cfg.weights_dtype)
+                           weights_dtype=cfg.weights_dtype, guidance_min_noise=cfg.guidance_min_noise)
     except Exception as e:  # noqa: BLE001 -- a bad checkpoint is a configuration error
         msg = str(e) if "--checkpoint" in str(e) else f"--checkpoint {cfg.checkpoint}: could not load the policy: {e}"
         raise ValueError(msg) from e

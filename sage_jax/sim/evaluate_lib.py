@@ -198,6 +198,9 @@ def _markdown(summary: dict) -> str:
              f"protocol: {summary['protocol']}, seconds per trial: {summary['seconds_per_trial']:.2f}"
              + (f", guidance w: {summary['sampling']['guidance_scale']:g}, denoising steps: "
                 f"{summary['sampling']['inference_steps']}" if summary.get("sampling") else "")
+             + (f", guided steps: t >= {summary['sampling']['guidance_min_noise']:g} of the chain"
+                if (summary.get("sampling") or {}).get("guidance_min_noise") else "")
+             + (f", a chunk every {summary['steps_per_chunk']} steps" if summary.get("steps_per_chunk") else "")
              + (f", weights: {summary['weights_dtype']}" if summary.get("weights_dtype", "float32") != "float32" else ""),
              ""]
     lines += ["| task | " + " | ".join(f"{i + 1}: {n}" for i, n in enumerate(names)) + " |",

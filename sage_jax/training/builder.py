@@ -12,7 +12,7 @@ from sage_jax.data.transforms import model_dim
 from sage_jax.models import diffusion
 from sage_jax.models.precision import check_matmul_dtype
 from sage_jax.models.sage import ModelSpec
-from sage_jax.policy_api import PolicySpec
+from sage_jax.policy_api import PolicySpec, check_sampling_overrides
 from sage_jax.training.step import LossConfig
 
 
@@ -41,6 +41,9 @@ def model_spec_from_config(config, dataset: Dataset | DatasetShapes) -> ModelSpe
     if not 1 <= m.n_action_steps <= m.horizon - m.n_obs_steps + 1:
         raise ValueError(f"model.n_action_steps={m.n_action_steps}: expected 1..horizon-n_obs_steps+1 "
                          f"({m.horizon - m.n_obs_steps + 1})")
+    d = config.diffusion  # the sampling settings the checkpoint will carry (evaluation, run_robot)
+    check_sampling_overrides(float(d.guidance_scale), int(d.inference_steps), prefix="diffusion.",
+                             guidance_min_noise=float(d.guidance_min_noise))
     return ModelSpec(
         cameras=tuple(sorted(dataset.cameras)),
         proprio_dim=model_dim(dataset.proprio_dim, config.data.rotation),

@@ -32,12 +32,14 @@ from sage_jax.training.step import make_train_step
 # Config keys that may change between a run and its resumption (everything else must match).
 RESUMABLE_CHANGES = ("train.steps", "train.log_every", "train.checkpoint_every", "train.keep_checkpoints",
                      "train.max_steps_this_run", "train.tensorboard", "train.prefetch", "train.eval_episodes",
-                     "model.vision.remat", "diffusion.inference_steps", "diffusion.guidance_scale", "diffusion.sampler")
+                     "model.vision.remat", "diffusion.inference_steps", "diffusion.guidance_scale", "diffusion.sampler",
+                     "diffusion.guidance_min_noise")
 
 # Config keys added after runs were made, with the value those runs had (so they still resume).
 ADDED_KEYS = {"data.action_frame": "absolute", "model.matmul_dtype": "float32", "model.vision.remat": False,
               "train.ema": True, "train.stage_prev_lag_prob": 0.0, "train.stage_prev_lag_frames": 5,
-              "train.vision_grad_frames": 0, "train.skip_missed_actions": False}
+              "train.vision_grad_frames": 0, "train.skip_missed_actions": False,
+              "diffusion.guidance_min_noise": 0.0}
 
 
 class NonFiniteLossError(RuntimeError):

@@ -18,6 +18,7 @@ from sage_jax.models.sage import sample_actions
 def sampling_config_from(config) -> SamplingConfig:
     d = config.diffusion
     return SamplingConfig(crop=int(config.data.crop), guidance_scale=float(d.guidance_scale),
+                          guidance_min_noise=float(d.get("guidance_min_noise", 0.0)),
                           inference_steps=int(d.inference_steps), sampler=str(d.sampler),
                           clip=bool(d.clip_sample), initial_stage=int(config.data.initial_stage),
                           prediction_type=diffusion.prediction_type_of(d))
@@ -38,7 +39,7 @@ def _build(model, schedule, cfg: SamplingConfig):
     sample = jax.jit(lambda p, mm, ee, r: sample_actions(
         model, p, schedule, mm, ee, r, guidance_scale=cfg.guidance_scale,
         num_inference_steps=cfg.inference_steps, sampler=cfg.sampler, clip=cfg.clip,
-        prediction_type=cfg.prediction_type))
+        prediction_type=cfg.prediction_type, guidance_min_noise=cfg.guidance_min_noise))
     return recurrence, sample
 
 
