@@ -83,7 +83,7 @@ def check_sampling_overrides(guidance_scale=None, inference_steps=None, prefix: 
     if guidance_scale is not None and not (np.isfinite(guidance_scale) and guidance_scale >= 0):
         raise ValueError(f"{prefix}guidance_scale: {guidance_scale}, expected a finite value >= 0")
     if guidance_min_noise is not None and not 0 <= guidance_min_noise < 1:
-        raise ValueError(f"{prefix}guidance_min_noise: {guidance_min_noise}, expected 0 <= value < 1 (the share of "
-                         "the denoising chain, from its noisy end, left unguided is 1 - value; 0 = guide every step)")
+        raise ValueError(f"{prefix}guidance_min_noise: {guidance_min_noise}, expected 0 <= value < 1 (guidance runs on "
+                         "the denoising steps at timesteps >= value of the chain, its noisy end; 0 = every step)")
     if inference_steps is not None and inference_steps < 1:
         raise ValueError(f"{prefix}inference_steps: {inference_steps}, expected >= 1")
