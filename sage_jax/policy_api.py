@@ -76,6 +76,17 @@ class PolicyLike(Protocol):
         """
 
 
+def check_steps_per_chunk(steps_per_chunk: int | None, spec: PolicySpec) -> int:
+    """The re-planning period of `evaluate` and `run_robot`: ``steps_per_chunk`` (None or 0: the spec's
+    n_action_steps), checked against the chunk's length; the ValueError names the flag."""
+    n = int(spec.n_action_steps)
+    value = int(steps_per_chunk or n)
+    if not 1 <= value <= n:
+        raise ValueError(f"--steps_per_chunk: {steps_per_chunk} out of range [1, n_action_steps={n}] "
+                         "(a chunk holds n_action_steps actions)")
+    return value
+
+
 def check_sampling_overrides(guidance_scale=None, inference_steps=None, prefix: str = "",
                              guidance_min_noise=None) -> None:
     """Validate overrides of a checkpoint's sampling settings (None = keep the checkpoint's); the

@@ -222,10 +222,8 @@ def run(cfg: RunConfig, *, policy=None, backend=None, camera=None, env=None, emu
             raise ValueError(f"--frequency: {frequency} Hz out of range (0, 100]")
         if abs(frequency - spec.fps) > 1e-6:
             log(f"warning: --frequency {frequency:g} Hz differs from the policy's training rate {spec.fps:g} Hz")
-        steps_per_chunk = cfg.steps_per_chunk or int(spec.n_action_steps)
-        if not 1 <= steps_per_chunk <= spec.n_action_steps:
-            raise ValueError(f"--steps_per_chunk: {steps_per_chunk} out of range [1, n_action_steps="
-                             f"{spec.n_action_steps}]")
+        from sage_jax.policy_api import check_steps_per_chunk
+        steps_per_chunk = check_steps_per_chunk(cfg.steps_per_chunk, spec)
         budget = cfg.inference_budget or 1.0 / frequency
         max_age = cfg.max_frame_age or 3.0 / frequency
         for s in cfg.inject_states:

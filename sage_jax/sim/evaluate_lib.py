@@ -28,6 +28,7 @@ from typing import Callable, Sequence
 import cv2
 import numpy as np
 
+from sage_jax.policy_api import check_steps_per_chunk
 from sage_jax.sim.registry import parse_task
 from sage_jax.sim.timeline import draw_timeline, save_png
 
@@ -94,17 +95,6 @@ def _achieved(task) -> list[int]:
         ids = {"red": 0, "blue": 1}
         return [ids.get(task.colour(w), -1) for k, w, _ in task.events if k == "grasp"]
     return []
-
-
-def check_steps_per_chunk(steps_per_chunk: int | None, spec) -> int:
-    """The re-planning period: ``steps_per_chunk`` (None or 0: the spec's n_action_steps), checked."""
-    n = int(spec.n_action_steps)
-    if not steps_per_chunk:
-        return max(1, n)
-    if not 1 <= int(steps_per_chunk) <= n:
-        raise ValueError(f"flag --steps_per_chunk: {steps_per_chunk} out of range [1, n_action_steps={n}] "
-                         "(a chunk holds n_action_steps actions)")
-    return int(steps_per_chunk)
 
 
 def run_trial(env, policy, seed: int, max_steps: int, inject: Sequence[int] | None = None,
@@ -200,7 +190,7 @@ def _markdown(summary: dict) -> str:
                 f"{summary['sampling']['inference_steps']}" if summary.get("sampling") else "")
              + (f", guided steps: t >= {summary['sampling']['guidance_min_noise']:g} of the chain"
                 if (summary.get("sampling") or {}).get("guidance_min_noise") else "")
-             + (f", a chunk every {summary['steps_per_chunk']} steps" if summary.get("steps_per_chunk") else "")
+             + f", a chunk every {summary['steps_per_chunk']} steps"
              + (f", weights: {summary['weights_dtype']}" if summary.get("weights_dtype", "float32") != "float32" else ""),
              ""]
     lines += ["| task | " + " | ".join(f"{i + 1}: {n}" for i, n in enumerate(names)) + " |",
