@@ -5,6 +5,11 @@
 #   bash launch/test.sh [pytest args]     (with args: one pytest run with exactly those args)
 set -uo pipefail
 cd "$(dirname "$0")/.."
+case "${SAGE_TEST_XLA_OPT:-0}" in
+  0|1|2|3|default) ;;
+  *) echo "launch/test.sh: SAGE_TEST_XLA_OPT=$SAGE_TEST_XLA_OPT: expected an XLA backend optimisation level 0-3" \
+       "or 'default'" >&2; exit 2 ;;
+esac
 bash launch/setup.sh || exit 1
 export JAX_PLATFORMS=cpu MUJOCO_GL=egl PYOPENGL_PLATFORM=egl
 PYTEST=(.venv/bin/python -m pytest -q -m "not manual and not long" -p no:cacheprovider)
@@ -16,12 +21,18 @@ for f in "${realtime[@]}"; do ignore+=(--ignore "$f"); done
 # rerun up to twice (reported as "rerun" in the summary) -- a deterministic failure still fails.
 "${PYTEST[@]}" --reruns 2 "${realtime[@]}"; rt=$?
 # The rest is bound by XLA compilation, which uses one core: two pytest-xdist workers keep both busy
-# (SAGE_TEST_WORKERS=0 runs them in this process). --dist loadgroup keeps the tests of one xdist_group
-# (those on the trained-model fixtures) in one worker, so the models are trained once.
+# (SAGE_TEST_WORKERS=0 runs them in this process). The trained-model fixtures' two runs start at collection
+# and train in the background beside them (tests/conftest.py); --dist loadgroup keeps the tests that wait for
+# them (one xdist_group) in one worker.
+# XLA's backend optimisation level 0 compiles in about half the time, and most of these tests run their
+# programs a few times only; the fixtures' long trainings run at the default level (tests/conftest.py).
+# SAGE_TEST_XLA_OPT=N compiles them at level N instead, SAGE_TEST_XLA_OPT=default at XLA's own.
 # --durations: the log names the slowest tests, where the suite's time goes
 workers=${SAGE_TEST_WORKERS:-2}
 xdist=()
 [ "$workers" -gt 0 ] && xdist=(-n "$workers" --dist loadgroup)
-"${PYTEST[@]}" "${xdist[@]}" --durations=25 tests "${ignore[@]}"; rest=$?
+xla_flags=${XLA_FLAGS:-}
+[ "${SAGE_TEST_XLA_OPT:-0}" != default ] && xla_flags="$xla_flags --xla_backend_optimization_level=${SAGE_TEST_XLA_OPT:-0}"
+XLA_FLAGS="$xla_flags" "${PYTEST[@]}" "${xdist[@]}" --durations=25 tests "${ignore[@]}"; rest=$?
 echo "runtime/emulator tests: exit $rt; other tests: exit $rest"
 [ $rt -eq 0 ] && [ $rest -eq 0 ]

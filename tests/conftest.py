@@ -1,4 +1,5 @@
-"""Test setup: CPU only, offscreen MuJoCo, shared tiny datasets."""
+"""Test setup: CPU only, offscreen MuJoCo, shared tiny datasets, the trained-model fixtures' runs in the
+background."""
 
 import os
 
@@ -21,37 +22,121 @@ if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
     os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
     os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", "0")
 
+# The trained-model fixtures' runs (below) live in one directory of the session, shared by its pytest-xdist
+# workers, which inherit it as they inherit the cache.
+if "SAGE_TEST_MODELS_DIR" not in os.environ:
+    _models = tempfile.mkdtemp(prefix="sage_jax_test_models_")
+    atexit.register(shutil.rmtree, _models, ignore_errors=True)
+    os.environ["SAGE_TEST_MODELS_DIR"] = _models
+
 import pytest  # noqa: E402
+
+SYNTHETIC = {"episodes": 24, "image_size": 32, "seed": 0}
 
 
 @pytest.fixture(scope="session")
 def synthetic_dataset(tmp_path_factory):
     from sage_jax.data.synthetic import make_synthetic_dataset
-    return make_synthetic_dataset(tmp_path_factory.mktemp("synthetic") / "ds", episodes=24, image_size=32, seed=0)
+    return make_synthetic_dataset(tmp_path_factory.mktemp("synthetic") / "ds", **SYNTHETIC)
 
 
-def _train(workdir, dataset, **overrides):
-    import json
-
+def _tiny_config(dataset, overrides):
     from configs_loader import load_config
-    from sage_jax.training.loop import train_and_evaluate
     config = load_config("tiny.py")
-    config.dataset = str(dataset.root)
+    if dataset is not None:
+        config.dataset = str(dataset.root)
     for key, value in overrides.items():
         node = config
         parts = key.split(".")
         for p in parts[:-1]:
             node = node[p]
         node[parts[-1]] = value
-    result = train_and_evaluate(config, workdir)
-    if not result["finished"]:  # e.g. a SIGTERM to the session reached the loop's handler, which saves and returns
-        raise RuntimeError(f"{workdir}: the fixture's training stopped at step {result['step']} of "
-                           f"{config.train.steps}; a test on this model would fail for that alone")
+    return config
+
+
+def _finish(workdir, steps, step):
+    import json
+
     from sage_jax.training.checkpoint import Checkpointer
+    if step < steps:  # e.g. a SIGTERM to the session reached the loop's handler, which saves and returns
+        raise RuntimeError(f"{workdir}: the fixture's training stopped at step {step} of "
+                           f"{steps}; a test on this model would fail for that alone")
     ckpt = Checkpointer(workdir / "checkpoints", read_only=True)
     assets = ckpt.restore_assets(ckpt.latest_step())
     (workdir / "val_episodes.json").write_text(json.dumps(assets["dataset"]["val_episodes"]))
     return workdir
+
+
+def _train(workdir, dataset, **overrides):
+    """Trains the tiny config with ``overrides`` (dotted keys) in this process: for short runs, whose time is
+    mostly compiling (at the suite's optimisation level, below)."""
+    from sage_jax.training.loop import train_and_evaluate
+    config = _tiny_config(dataset, overrides)
+    return _finish(workdir, config.train.steps, train_and_evaluate(config, workdir)["step"])
+
+
+# launch/test.sh compiles the suite's programs with XLA_FLAGS=--xla_backend_optimization_level=0: most of its
+# tests run a program a few times, so compiling is most of their time, and level 0 compiles in about half the
+# time (a 6-step tiny run: 31 s against 56 s here). Its programs also run slower (the tiny SAGE step: 2.5 against
+# 5.6 steps/s), so the fixtures' long trainings run in a subprocess at XLA's default level.
+_OPT_LEVEL_FLAG = "--xla_backend_optimization_level"
+
+
+def _start_training(workdir, dataset, overrides) -> None:
+    """Starts `python -m sage_jax.train` on the tiny config with ``overrides`` in the background, at XLA's
+    default optimisation level whatever level XLA_FLAGS sets for the suite; its log and exit status go
+    to ``workdir``.log and ``workdir``.rc. It is stopped if this process exits first."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parent.parent
+    env = dict(os.environ)
+    env["XLA_FLAGS"] = " ".join(f for f in env.get("XLA_FLAGS", "").split() if not f.startswith(_OPT_LEVEL_FLAG))
+    args = [sys.executable, "-m", "sage_jax.train", "--config", str(root / "configs" / "tiny.py"),
+            "--workdir", str(workdir), f"--config.dataset={dataset.root}"]
+    args += [f"--config.{key}={value}" for key, value in overrides.items()]
+    workdir = Path(workdir)
+    script = 'log=$1; rc=$2; shift 2; "$@" > "$log" 2>&1; echo $? > "$rc.part" && mv "$rc.part" "$rc"'
+    proc = subprocess.Popen(["sh", "-c", script, "sh", f"{workdir}.log", f"{workdir}.rc"] + args, cwd=root, env=env,
+                            start_new_session=True)
+    atexit.register(_stop, proc)
+
+
+def _stop(proc) -> None:
+    import signal
+    if proc.poll() is None:
+        try:
+            os.killpg(proc.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+
+
+def _wait_for_training(workdir, overrides, timeout_s: float = 3600.0):
+    """Waits for `_start_training`'s run and returns its workdir (`_finish`ed); a failed run raises with its log."""
+    import time
+    from pathlib import Path
+
+    from sage_jax.training.checkpoint import Checkpointer
+    workdir = Path(workdir)
+    rc = Path(f"{workdir}.rc")
+    deadline = time.monotonic() + timeout_s
+    while not rc.exists():
+        if time.monotonic() > deadline:
+            raise RuntimeError(f"{workdir}: the fixture's training did not end within {timeout_s:.0f} s "
+                               f"(log: {workdir}.log)")
+        time.sleep(1.0)
+    if rc.read_text().strip() != "0":
+        log = Path(f"{workdir}.log").read_text()[-4000:]
+        raise RuntimeError(f"{workdir}: the fixture's `python -m sage_jax.train` exited with {rc.read_text().strip()}:\n{log}")
+    latest = Checkpointer(workdir / "checkpoints", read_only=True).latest_step()
+    return _finish(workdir, _tiny_config(None, overrides).train.steps, latest or 0)
+
+
+def _train_long(workdir, dataset, **overrides):
+    """`_train` for runs of hundreds of steps: in a subprocess at XLA's default optimisation level."""
+    _start_training(workdir, dataset, overrides)
+    return _wait_for_training(workdir, overrides)
 
 
 AMBIGUITY_STEPS = 1200  # ~1000 steps are needed before the denoiser follows the stage
@@ -63,14 +148,51 @@ AMBIGUITY_STEPS = 1200  # ~1000 steps are needed before the denoiser follows the
 CHEAPER_SAGE = {"train.vision_grad_frames": 2, "train.diffusion_frames": 3, "train.steps": 1600}
 
 
+# The two trained models of the session: their runs start in the background as soon as a pytest process
+# has collected a test that needs one (`pytest_collection_modifyitems`), so that they train beside the other
+# tests, and the fixtures wait for them. The first process to start them (an xdist worker, or pytest itself)
+# also writes their copy of the synthetic dataset (SYNTHETIC: the same episodes as `synthetic_dataset`'s).
+TRAINED_MODELS = {
+    "trained_sage": {"train.eval_episodes": 0, **CHEAPER_SAGE},
+    "trained_dp": {"train.steps": AMBIGUITY_STEPS, "model.use_state": False, "train.eval_episodes": 0},
+}
+
+
+def _models_dir():
+    from pathlib import Path
+    return Path(os.environ["SAGE_TEST_MODELS_DIR"])
+
+
+def _start_trained_models() -> None:
+    """Starts both runs, unless a process of this session already has."""
+    try:
+        os.close(os.open(_models_dir() / "started", os.O_CREAT | os.O_EXCL | os.O_WRONLY))
+    except FileExistsError:
+        return
+    from sage_jax.data.synthetic import make_synthetic_dataset
+    dataset = make_synthetic_dataset(_models_dir() / "synthetic", **SYNTHETIC)
+    for name, overrides in TRAINED_MODELS.items():
+        _start_training(_models_dir() / name, dataset, overrides)
+
+
+@pytest.hookimpl(trylast=True)  # after -m / -k have deselected theirs
+def pytest_collection_modifyitems(session, config, items):
+    if any(name in TRAINED_MODELS for item in items for name in getattr(item, "fixturenames", ())):
+        _start_trained_models()
+
+
+def _trained(name):
+    _start_trained_models()  # started at collection, unless the fixture was requested some other way
+    return _wait_for_training(_models_dir() / name, TRAINED_MODELS[name])
+
+
 @pytest.fixture(scope="session")
-def trained_sage(tmp_path_factory, synthetic_dataset):
+def trained_sage():
     """A tiny SAGE trained on the synthetic ambiguity data (shared by the tests that need a checkpoint)."""
-    return _train(tmp_path_factory.mktemp("sage"), synthetic_dataset, **{"train.eval_episodes": 0, **CHEAPER_SAGE})
+    return _trained("trained_sage")
 
 
 @pytest.fixture(scope="session")
-def trained_dp(tmp_path_factory, synthetic_dataset):
-    return _train(tmp_path_factory.mktemp("dp"), synthetic_dataset, **{"train.steps": AMBIGUITY_STEPS,
-                                                                      "model.use_state": False,
-                                                                      "train.eval_episodes": 0})
+def trained_dp():
+    """The Diffusion Policy baseline (model.use_state=False) trained on the same data."""
+    return _trained("trained_dp")

@@ -17,8 +17,8 @@ from sage_jax.data.synthetic import HOME, _targets
 from sage_jax.policy import Policy
 from sage_jax.training.offline_eval import episode_predictions
 
-# the tests on the trained_sage/trained_dp session fixtures run in one pytest-xdist worker, which trains the
-# models once (launch/test.sh runs the suite with --dist loadgroup)
+# the tests on the trained_sage/trained_dp session fixtures run in one pytest-xdist worker, so that only one
+# worker waits for the models' runs (tests/conftest.py; launch/test.sh runs the suite with --dist loadgroup)
 pytestmark = pytest.mark.xdist_group("trained_models")
 
 

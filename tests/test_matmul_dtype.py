@@ -151,11 +151,11 @@ def test_bfloat16_training_follows_the_float32_losses(tmp_path, synthetic_datase
 def test_sage_trained_with_bfloat16_matmuls_resolves_the_ambiguity(tmp_path_factory, synthetic_dataset):
     """The synthetic task's claim (tests/test_ambiguity.py) holds for a model trained with
     model.matmul_dtype="bfloat16", and its checkpoint keeps float32 weights and the setting."""
-    from conftest import AMBIGUITY_STEPS, _train
+    from conftest import AMBIGUITY_STEPS, _train_long
     from test_ambiguity import held_out_scores
 
     from sage_jax.policy import Policy
-    workdir = _train(tmp_path_factory.mktemp("sage_bf16"), synthetic_dataset,
+    workdir = _train_long(tmp_path_factory.mktemp("sage_bf16"), synthetic_dataset,
                      **{"train.steps": AMBIGUITY_STEPS, "train.eval_episodes": 0, "model.matmul_dtype": "bfloat16"})
     policy = Policy.load(workdir)
     assert policy.model.spec.matmul_dtype == "bfloat16"

@@ -5,8 +5,8 @@ import pytest
 
 from sage_jax.policy import Policy
 
-# the tests on the trained_sage/trained_dp session fixtures run in one pytest-xdist worker, which trains the
-# models once (launch/test.sh runs the suite with --dist loadgroup)
+# the tests on the trained_sage/trained_dp session fixtures run in one pytest-xdist worker, so that only one
+# worker waits for the models' runs (tests/conftest.py; launch/test.sh runs the suite with --dist loadgroup)
 pytestmark = pytest.mark.xdist_group("trained_models")
 
 

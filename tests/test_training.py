@@ -89,7 +89,7 @@ def test_without_ema_the_checkpoint_acts_with_the_trained_weights_and_resumes(tm
 def test_two_host_devices_give_the_same_loss(tmp_path, synthetic_dataset, uninterrupted):
     data = f"--config.dataset={synthetic_dataset.root}"
     run(TRAIN + ["--workdir", str(tmp_path / "two"), data] + SMALL,
-        env_extra={"XLA_FLAGS": "--xla_force_host_platform_device_count=2"})
+        env_extra={"XLA_FLAGS": f"{os.environ.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count=2"})
     one, two = losses(uninterrupted), losses(tmp_path / "two")
     np.testing.assert_allclose([two[s] for s in sorted(one)], [one[s] for s in sorted(one)], rtol=2e-4, atol=1e-5)
 
