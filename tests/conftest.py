@@ -40,29 +40,19 @@ def synthetic_dataset(tmp_path_factory):
     return make_synthetic_dataset(tmp_path_factory.mktemp("synthetic") / "ds", **SYNTHETIC)
 
 
-def _tiny_config(dataset, overrides):
-    from configs_loader import load_config
-    config = load_config("tiny.py")
-    if dataset is not None:
-        config.dataset = str(dataset.root)
-    for key, value in overrides.items():
-        node = config
-        parts = key.split(".")
-        for p in parts[:-1]:
-            node = node[p]
-        node[parts[-1]] = value
-    return config
-
-
-def _finish(workdir, steps, step):
+def _finish(workdir):
+    """Checks that the run in ``workdir`` reached its config's train.steps (its last checkpoint: the loop saves
+    the step it stops at) and writes its held-out episodes to val_episodes.json."""
     import json
 
     from sage_jax.training.checkpoint import Checkpointer
+    steps = json.loads((workdir / "config.json").read_text())["train"]["steps"]
+    ckpt = Checkpointer(workdir / "checkpoints", read_only=True)
+    step = ckpt.latest_step() or 0
     if step < steps:  # e.g. a SIGTERM to the session reached the loop's handler, which saves and returns
         raise RuntimeError(f"{workdir}: the fixture's training stopped at step {step} of "
                            f"{steps}; a test on this model would fail for that alone")
-    ckpt = Checkpointer(workdir / "checkpoints", read_only=True)
-    assets = ckpt.restore_assets(ckpt.latest_step())
+    assets = ckpt.restore_assets(step)
     (workdir / "val_episodes.json").write_text(json.dumps(assets["dataset"]["val_episodes"]))
     return workdir
 
@@ -70,9 +60,18 @@ def _finish(workdir, steps, step):
 def _train(workdir, dataset, **overrides):
     """Trains the tiny config with ``overrides`` (dotted keys) in this process: for short runs, whose time is
     mostly compiling (at the suite's optimisation level, below)."""
+    from configs_loader import load_config
     from sage_jax.training.loop import train_and_evaluate
-    config = _tiny_config(dataset, overrides)
-    return _finish(workdir, config.train.steps, train_and_evaluate(config, workdir)["step"])
+    config = load_config("tiny.py")
+    config.dataset = str(dataset.root)
+    for key, value in overrides.items():
+        node = config
+        parts = key.split(".")
+        for p in parts[:-1]:
+            node = node[p]
+        node[parts[-1]] = value
+    train_and_evaluate(config, workdir)
+    return _finish(workdir)
 
 
 # launch/test.sh compiles the suite's programs with XLA_FLAGS=--xla_backend_optimization_level=0: most of its
@@ -112,12 +111,11 @@ def _stop(proc) -> None:
             pass
 
 
-def _wait_for_training(workdir, overrides, timeout_s: float = 3600.0):
+def _wait_for_training(workdir, timeout_s: float = 3600.0):
     """Waits for `_start_training`'s run and returns its workdir (`_finish`ed); a failed run raises with its log."""
     import time
     from pathlib import Path
 
-    from sage_jax.training.checkpoint import Checkpointer
     workdir = Path(workdir)
     rc = Path(f"{workdir}.rc")
     deadline = time.monotonic() + timeout_s
@@ -126,17 +124,17 @@ def _wait_for_training(workdir, overrides, timeout_s: float = 3600.0):
             raise RuntimeError(f"{workdir}: the fixture's training did not end within {timeout_s:.0f} s "
                                f"(log: {workdir}.log)")
         time.sleep(1.0)
-    if rc.read_text().strip() != "0":
+    status = rc.read_text().strip()
+    if status != "0":
         log = Path(f"{workdir}.log").read_text()[-4000:]
-        raise RuntimeError(f"{workdir}: the fixture's `python -m sage_jax.train` exited with {rc.read_text().strip()}:\n{log}")
-    latest = Checkpointer(workdir / "checkpoints", read_only=True).latest_step()
-    return _finish(workdir, _tiny_config(None, overrides).train.steps, latest or 0)
+        raise RuntimeError(f"{workdir}: the fixture's `python -m sage_jax.train` exited with {status}:\n{log}")
+    return _finish(workdir)
 
 
 def _train_long(workdir, dataset, **overrides):
     """`_train` for runs of hundreds of steps: in a subprocess at XLA's default optimisation level."""
     _start_training(workdir, dataset, overrides)
-    return _wait_for_training(workdir, overrides)
+    return _wait_for_training(workdir)
 
 
 AMBIGUITY_STEPS = 1200  # ~1000 steps are needed before the denoiser follows the stage
@@ -183,7 +181,7 @@ def pytest_collection_modifyitems(session, config, items):
 
 def _trained(name):
     _start_trained_models()  # started at collection, unless the fixture was requested some other way
-    return _wait_for_training(_models_dir() / name, TRAINED_MODELS[name])
+    return _wait_for_training(_models_dir() / name)
 
 
 @pytest.fixture(scope="session")
