@@ -175,6 +175,8 @@ def _start_trained_models() -> None:
 
 @pytest.hookimpl(trylast=True)  # after -m / -k have deselected theirs
 def pytest_collection_modifyitems(session, config, items):
+    if config.option.collectonly:  # --collect-only runs no test, so it needs no model
+        return
     if any(name in TRAINED_MODELS for item in items for name in getattr(item, "fixturenames", ())):
         _start_trained_models()
 
