@@ -36,7 +36,8 @@ DETOUR=${DETOUR-0.4}
 # the standard and distracting variants), e.g. TRAIN_VARIANTS=push_buttons:clutter
 TRAIN_VARIANTS=${TRAIN_VARIANTS-push_buttons:clutter sort_blocks:endless}
 # placements after which a demonstration of sort_blocks:endless ends (sage_jax.collect --placements; used when
-# TRAIN_VARIANTS names sort_blocks:endless): past 4, the stage wraps from blue_2 to red_1 once
+# TRAIN_VARIANTS names sort_blocks:endless or sort_blocks:clutter, the endless variant with blocks of other
+# colours in the rack): past 4, the stage wraps from blue_2 to red_1 once
 PLACEMENTS=${PLACEMENTS-6}
 # training steps per task where they differ from the config's, as task=steps (both methods alike; empty:
 # the config's 6000 for every task). sort_blocks and wipe_dish train for 9000. On sort_blocks (whose
@@ -64,7 +65,7 @@ for task in $TASKS; do
   source_task=$task
   for tv in $TRAIN_VARIANTS; do [ "${tv%%:*}" = "$task" ] && source_task=$tv; done
   detour=$([ "$task" = sort_blocks ] && echo "$DETOUR" || echo 0)
-  placements=$([ "$source_task" = sort_blocks:endless ] && echo "$PLACEMENTS" || echo 0)
+  case $source_task in sort_blocks:endless|sort_blocks:clutter) placements=$PLACEMENTS ;; *) placements=0 ;; esac
   say "$task: dataset ($EPISODES episodes of $source_task) -> $data"
   $PY -m sage_jax.collect --task "$source_task" --episodes "$EPISODES" --image_size "$IMAGE_SIZE" \
     --perturb "$PERTURB" --near_miss "$NEAR_MISS" --detour "$detour" \

@@ -67,6 +67,11 @@ def test_inject_states_and_endless(tmp_path, monkeypatch):
     assert s["endless"]["correct_grasps"] == [3]
     with pytest.raises(ValueError, match="--endless"):
         evaluate(ExpertPolicy(env), "push_buttons", trials=1, endless=True)
+    with pytest.raises(ValueError, match="--endless: cannot combine with variant 'distracting'.*endless, clutter"):
+        evaluate(ExpertPolicy(env), "sort_blocks:distracting", trials=1, endless=True)
+    env = make_env("sort_blocks:clutter", image_size=48)  # the endless protocol, on the clutter scenes
+    s = evaluate(ExpertPolicy(env), "sort_blocks:clutter", trials=1, env=env, endless=True, log=lambda m: None)
+    assert s["endless"]["correct_grasps"] == [3] and s["task_name"] == "sort_blocks:clutter"
     with pytest.raises(ValueError, match="--inject_states"):
         evaluate(ExpertPolicy(env), "sort_blocks", trials=1, env=env, inject_states="0 7")
 

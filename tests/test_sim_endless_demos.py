@@ -10,11 +10,14 @@ from sage_jax.sim.collect_lib import collect
 from sage_jax.sim.rollout import expert_episode
 
 
-def test_an_endless_demonstration_ends_after_its_placements_and_shows_the_wrap():
-    env = make_env("sort_blocks:endless", image_size=32)
+@pytest.mark.parametrize("task", ["sort_blocks:endless", "sort_blocks:clutter"])
+def test_an_endless_demonstration_ends_after_its_placements_and_shows_the_wrap(task):
+    env = make_env(task, image_size=32)
     try:
         env.task.set_goal(5)
         ep = expert_episode(env, make_expert(env, seed=1), 1)
+        if task == "sort_blocks:clutter":  # seed 1 sets out one clutter block, which the expert leaves alone
+            assert env.task.table_blocks() and "clutter_0" in env.task.on_table
         assert ep["info"]["success"] and env.task.completed == 5 and not env.task.failed
         places = [s for k, _, s in env.task.events if k == "place"]
         assert len(places) == 5 and ep["info"]["steps"] <= places[-1] + 1  # it ends at the 5th placement
@@ -30,7 +33,7 @@ def test_an_endless_demonstration_ends_after_its_placements_and_shows_the_wrap()
 def test_only_the_endless_variant_takes_a_number_of_placements():
     env = make_env("sort_blocks", image_size=32)
     try:
-        with pytest.raises(ValueError, match="only the endless variant.*sort_blocks:endless"):
+        with pytest.raises(ValueError, match="only the endless variants .sort_blocks:endless, sort_blocks:clutter"):
             env.task.set_goal(6)
     finally:
         env.close()

@@ -161,6 +161,55 @@ def test_push_buttons_clutter_variant():
         env.close()
 
 
+def test_sort_blocks_clutter_variant():
+    # :clutter (a variant to train on): the endless variant's scene for the same seed, plus 0-2 blocks in the
+    # rack's free slots, in saturated colours at least 40° of hue from red and blue and 25° from the
+    # distracting yellow and green; it restocks and counts like :endless, and grasping one is a failure.
+    import colorsys
+    from sage_jax.sim.tasks import sort_blocks as sb
+    assert "sort_blocks:clutter" in list_tasks()
+    hue = {c: colorsys.rgb_to_hsv(*map(float, sb.COLOURS[c].split()[:3]))[0] * 360
+           for c in ("red", "blue", "yellow", "green")}
+    plain, env = make_env("sort_blocks:endless", image_size=32), make_env("sort_blocks:clutter", image_size=32)
+    counts, clutter_seed = set(), None
+    try:
+        assert env.task.endless and env.task.goal == 50 and env.task.max_steps == plain.task.max_steps
+        for seed in range(30):
+            plain.reset(seed=seed)
+            env.reset(seed=seed)
+            assert env.task.table_blocks("red") == plain.task.table_blocks("red")
+            assert env.task.table_blocks("blue") == plain.task.table_blocks("blue")
+            for b in plain.task.blocks:
+                np.testing.assert_array_equal(env.body_pos(b), plain.body_pos(b))
+            extra = [b for b in env.task.table_blocks() if b.startswith("clutter_")]
+            counts.add(len(extra))
+            centres = {b: env.body_pos(b)[:2] for b in env.task.table_blocks()}
+            for b in extra:
+                p = centres[b]
+                assert np.abs(env.task.slots - p).max(axis=1).min() <= sb.SLOT_JITTER + 1e-9, (seed, b)
+                assert min(np.linalg.norm(p - q) for o, q in centres.items() if o != b) >= 0.07, (seed, b)
+                rgba = env.model.geom_rgba[env.model.geom(f"{b}_box").id]
+                h, sat, v = colorsys.rgb_to_hsv(*map(float, rgba[:3]))
+                assert sat >= 0.6 - 1e-6 and v >= 0.6 - 1e-6, (seed, b, rgba)
+                gap = {c: abs((h * 360 - t + 180) % 360 - 180) for c, t in hue.items()}
+                assert min(gap["red"], gap["blue"]) >= 40 - 1e-6 and min(gap.values()) >= 25 - 1e-6, (seed, b, gap)
+            for b in set(env.task.blocks) - set(env.task.on_table):  # left out or spare: under the table
+                assert env.body_pos(b)[2] < -0.4, (seed, b)
+            if extra and clutter_seed is None:
+                clutter_seed = seed
+        assert counts == {0, 1, 2}
+        env.reset(seed=clutter_seed)
+        p = env.body_pos("clutter_0")
+        for z, w, n in ((0.12, OPEN, 25), (0.02, OPEN, 15), (0.02, CLOSED, 5)):
+            for _ in range(n):
+                res = env.step(np.r_[p[:2], z, DOWN, w])
+        assert res.info["attached"] == "clutter_0" and res.failed and res.done
+        assert "clutter_0" in res.info["failure_reason"]
+    finally:
+        plain.close()
+        env.close()
+
+
 def test_every_button_is_in_the_wrist_view_at_the_home_pose():
     # A policy sees only its last frames, so it can find the next button only if it is in view from the
     # pose the expert returns to between presses (the home pose).

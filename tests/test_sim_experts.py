@@ -40,6 +40,17 @@ def test_expert_ignores_the_clutter_buttons():
     env.close()
 
 
+def test_expert_leaves_the_clutter_blocks_alone():
+    # sort_blocks:clutter, on a seed with two clutter blocks (seed 4): four placements, none of a clutter block
+    env = make_env("sort_blocks:clutter", image_size=48)
+    env.task.set_goal(4)
+    r = expert_episode(env, make_expert(env, seed=4), 4)
+    assert r["info"]["success"], r["info"]
+    assert {b for b in env.task.on_table if b.startswith("clutter_")} == {"clutter_0", "clutter_1"}
+    assert all(not b.startswith("clutter_") for b in env.task.info()["grasped"])
+    env.close()
+
+
 def test_push_buttons_episode_length():
     env = make_env("push_buttons", image_size=48)
     steps = [expert_episode(env, make_expert(env, seed=s), s)["info"]["steps"] for s in range(3)]

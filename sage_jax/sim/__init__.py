@@ -11,7 +11,8 @@ Tasks (DESIGN §6), each with ground-truth stages and a wrong-order failure that
 - ``push_buttons`` press_yellow -> press_pink -> press_blue; buttons spring back and look the
   same pressed and unpressed (``:distracting`` adds a grey button);
 - ``sort_blocks`` red_1 -> blue_1 -> red_2 -> blue_2 into a bin that hides what it holds
-  (``:distracting`` adds yellow and green blocks; ``:endless`` restocks, up to 50 grasps);
+  (``:distracting`` adds yellow and green blocks; ``:endless`` restocks, up to 50 grasps;
+  ``:clutter``, to train on, is ``:endless`` with blocks of other colours);
 - ``wipe_dish`` grab_cloth -> dip_cloth -> wipe_dish; wet cloth looks like dry
   (``:distracting`` adds yellow and green blocks).
 

@@ -112,8 +112,9 @@ def collect(task: str, episodes: int, out, workers: int = 2, image_size: int = 9
     retried (`sage_jax.sim.perturb.NearMiss`); the recorded actions stay the expert's. 0 = none.
     detour: probability per approach that the expert first hovers over a block of another colour, the
     recorded actions heading for the right block (`sage_jax.sim.experts.sort_blocks`; sort_blocks only).
-    placements: endless variant (sort_blocks:endless): end each episode after this many placements, so that
-    the demonstrations show the stage wrapping from the last stage to the first; 0 = the protocol's goal (50).
+    placements: endless variants (sort_blocks:endless, sort_blocks:clutter): end each episode after this
+    many placements, so that the demonstrations show the stage wrapping from the last stage to the first;
+    0 = the protocol's goal (50).
 
     Returns a summary: episodes written now, frames, seconds, frames/s, total episodes.
     """
@@ -132,11 +133,11 @@ def collect(task: str, episodes: int, out, workers: int = 2, image_size: int = 9
     if placements:
         if not hasattr(probe.task, "set_goal"):
             raise ValueError(f"placements={placements}: task {name!r} has no endless variant (flag --placements is "
-                             f"for sort_blocks:endless)")
+                             f"for sort_blocks:endless and sort_blocks:clutter)")
         try:
             probe.task.set_goal(placements)
         except ValueError as e:
-            raise ValueError(f"{e} (flag --placements is for sort_blocks:endless)") from None
+            raise ValueError(f"{e} (flag --placements is for sort_blocks:endless and sort_blocks:clutter)") from None
     ds = _open_or_create(out, name, variant, image_size, boundary, seed, probe.spec, probe.task.version,
                          perturb, near_miss, detour, placements)
     probe.close()

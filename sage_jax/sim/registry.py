@@ -7,9 +7,11 @@ from sage_jax.sim.tasks.base import Task
 # every task and its variants (None: the standard task); the one list of them
 VARIANTS = {
     "push_buttons": (None, "distracting", "scattered", "clutter"),
-    "sort_blocks": (None, "distracting", "endless", "patch", "scattered"),
+    "sort_blocks": (None, "distracting", "endless", "patch", "scattered", "clutter"),
     "wipe_dish": (None, "distracting", "scattered"),
 }
+# the sort_blocks variants that restock the table and count placements up to a goal (the endless protocol)
+ENDLESS_VARIANTS = ("endless", "clutter")
 
 
 def list_tasks() -> list[str]:

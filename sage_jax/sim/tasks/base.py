@@ -9,6 +9,7 @@ per-frame stage labels under either stage-boundary definition.
 
 from __future__ import annotations
 
+import colorsys
 from typing import TYPE_CHECKING, Sequence
 
 import numpy as np
@@ -130,3 +131,13 @@ def sample_positions(rng: np.random.Generator, n: int, min_dist: float, x_range=
                 if len(out) == n:
                     return np.stack(out)
     raise RuntimeError(f"could not place {n} objects {min_dist} m apart in x {x_range}, y {y_range}")
+
+
+def hue_colour(rng: np.random.Generator, hues, saturation=(0.6, 0.95), value=(0.6, 0.95)) -> np.ndarray:
+    """An RGBA colour drawn from hue ranges (degrees, ``((lo, hi), ...)``, each range weighted by its width),
+    with saturation and value uniform in their ranges: the colours of the :clutter variants' extra objects."""
+    widths = np.array([hi - lo for lo, hi in hues])
+    lo, hi = hues[int(rng.choice(len(widths), p=widths / widths.sum()))]
+    hue = (rng.uniform(lo, hi) % 360.0) / 360.0
+    s, v = rng.uniform(*saturation), rng.uniform(*value)
+    return np.array([*colorsys.hsv_to_rgb(hue, s, v), 1.0])

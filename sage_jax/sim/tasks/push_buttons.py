@@ -21,11 +21,9 @@ the same before and after the press; only the stage says which button is next.
 
 from __future__ import annotations
 
-import colorsys
-
 import numpy as np
 
-from sage_jax.sim.tasks.base import Task, sample_positions
+from sage_jax.sim.tasks.base import Task, hue_colour, sample_positions
 
 COLOURS = {
     "yellow": "0.95 0.82 0.1 1",
@@ -170,10 +168,6 @@ class PushButtons(Task):
 
 
 def clutter_colour(rng: np.random.Generator) -> np.ndarray:
-    """An RGBA colour for a :clutter button: a hue from CLUTTER_HUES (each range weighted by its width),
-    saturation and value from CLUTTER_SATURATION and CLUTTER_VALUE."""
-    widths = np.array([hi - lo for lo, hi in CLUTTER_HUES])
-    lo, hi = CLUTTER_HUES[int(rng.choice(len(widths), p=widths / widths.sum()))]
-    hue = (rng.uniform(lo, hi) % 360.0) / 360.0
-    saturation, value = rng.uniform(*CLUTTER_SATURATION), rng.uniform(*CLUTTER_VALUE)
-    return np.array([*colorsys.hsv_to_rgb(hue, saturation, value), 1.0])
+    """An RGBA colour for a :clutter button: a hue from CLUTTER_HUES, saturation and value from
+    CLUTTER_SATURATION and CLUTTER_VALUE (`hue_colour`)."""
+    return hue_colour(rng, CLUTTER_HUES, CLUTTER_SATURATION, CLUTTER_VALUE)

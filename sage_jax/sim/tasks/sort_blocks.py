@@ -9,6 +9,13 @@ blocks; the trial counts consecutive correct grasps until the first wrong one or
 Demonstrations of it end earlier (`sage_jax.collect --placements N` sets ``goal``): after the 4th placement
 the stage wraps from blue_2 to red_1, a transition the standard task's demonstrations never show.
 
+``clutter``: a variant to train on, not to report. The endless variant (the same scene for the same seed,
+restocked the same way), plus 0-2 blocks of a random colour per scene in the rack's free slots. Their
+colours are saturated hues away from red and blue and from the distracting variant's yellow and green
+(CLUTTER_HUES), so ``:distracting`` stays a test of colours the policy has not seen; the expert never
+takes one, and grasping one is a wrong-order failure. The clutter blocks stay where they are for the whole
+episode and are never restocked.
+
 Layouts:
 - default (and ``:distracting``, ``:endless``): a rack of 2 x 4 slots in front of the bin, 11 cm by 8.5 cm
   apart, as blocks are set out for sorting. The standard task's 3 red and 3 blue blocks take 6 of the 8
@@ -28,14 +35,21 @@ from __future__ import annotations
 
 import numpy as np
 
-from sage_jax.sim.tasks.base import Task, sample_positions
+from sage_jax.sim.registry import ENDLESS_VARIANTS
+from sage_jax.sim.tasks.base import Task, hue_colour, sample_positions
 
 COLOURS = {
     "red": "0.85 0.14 0.12 1",
     "blue": "0.14 0.3 0.9 1",
     "yellow": "0.95 0.85 0.1 1",  # distracting variant only
     "green": "0.2 0.75 0.25 1",  # distracting variant only
+    "clutter": "0.5 0.5 0.5 1",  # :clutter: drawn per scene (CLUTTER_HUES)
 }
+# :clutter: at most this many extra blocks, and the hues (degrees) their colours take: at least 40° from the
+# task's red (2°) and blue (227°), which a 64-pixel view must not confuse with them, and at least 25° from
+# the distracting variant's yellow (53°) and green (125°)
+MAX_CLUTTER = 2
+CLUTTER_HUES = ((78.0, 100.0), (151.0, 187.0), (268.0, 321.0))
 HALF = 0.02  # block half size
 GRIP_WIDTH = 2 * HALF
 HIDDEN_Z = -0.5  # where blocks in the bin go (under the table)
@@ -78,12 +92,15 @@ class SortBlocks(Task):
 
     def __init__(self, variant):
         super().__init__(variant)
-        self.max_steps = 6000 if variant == "endless" else 500
+        self.endless = variant in ENDLESS_VARIANTS
+        self.max_steps = 6000 if self.endless else 500
         self.goal = ENDLESS_GOAL  # endless: the placements that end a trial (set_goal)
-        n = 4 if variant == "endless" else 3
+        n = 4 if self.endless else 3
         self.blocks = [f"{c}_{i}" for c in ("red", "blue") for i in range(n)]
         if variant == "distracting":
             self.blocks += ["yellow_0", "green_0"]
+        if variant == "clutter":
+            self.blocks += [f"clutter_{i}" for i in range(MAX_CLUTTER)]
         self.grip_widths = {b: GRIP_WIDTH for b in self.blocks}
         self.layout = variant if variant in ("patch", "scattered") else "rack"
         scattered = variant == "scattered"
@@ -92,10 +109,11 @@ class SortBlocks(Task):
         self.block_yaw = SCATTERED_YAW if scattered else (SLOT_YAW if self.layout == "rack" else BLOCK_YAW)
 
     def set_goal(self, placements: int) -> None:
-        """Endless variant: end an episode after ``placements`` correct placements (the protocol's 50 by default)."""
-        if self.variant != "endless":
-            raise ValueError(f"placements={placements}: only the endless variant (sort_blocks:endless) ends after "
-                             f"a number of placements, not sort_blocks{':' + self.variant if self.variant else ''}")
+        """Endless variants: end an episode after ``placements`` correct placements (the protocol's 50 by default)."""
+        if not self.endless:
+            raise ValueError(f"placements={placements}: only the endless variants (sort_blocks:endless, "
+                             f"sort_blocks:clutter) end after a number of placements, "
+                             f"not sort_blocks{':' + self.variant if self.variant else ''}")
         if not 1 <= int(placements) <= ENDLESS_GOAL:
             raise ValueError(f"placements={placements}: expected 1..{ENDLESS_GOAL}")
         self.goal = int(placements)
@@ -111,16 +129,16 @@ class SortBlocks(Task):
 
     @property
     def stage(self) -> int:
-        return int(self.completed % 4) if self.variant == "endless" else super().stage
+        return int(self.completed % 4) if self.endless else super().stage
 
     @property
     def stages_needed(self) -> int:
         # endless: its goal, which a demonstration cut after fewer placements (collect --placements) reaches first
-        return self.goal if self.variant == "endless" else super().stages_needed
+        return self.goal if self.endless else super().stages_needed
 
     @property
     def done(self) -> bool:
-        if self.variant == "endless":
+        if self.endless:
             return self.failed or self.completed >= self.goal
         return super().done
 
@@ -134,8 +152,8 @@ class SortBlocks(Task):
   <geom type="box" pos="0 0 {BIN_HEIGHT - 0.012}" size="{OPENING_HALF + 0.01} {OPENING_HALF + 0.01} 0.002" rgba="0.05 0.05 0.05 1"/>
 </body>"""]
         for b in self.blocks:
-            out.append(f'<body name="{b}" mocap="true" pos="0 0 {HIDDEN_Z}">'
-                       f'<geom type="box" size="{HALF} {HALF} {HALF}" rgba="{COLOURS[self.colour(b)]}"/></body>')
+            out.append(f'<body name="{b}" mocap="true" pos="0 0 {HIDDEN_Z}"><geom name="{b}_box" type="box" '
+                       f'size="{HALF} {HALF} {HALF}" rgba="{COLOURS[self.colour(b)]}"/></body>')
         return "\n".join(out)
 
     # ------------------------------------------------------------------ episode
@@ -146,15 +164,22 @@ class SortBlocks(Task):
         self.on_table: set[str] = set()
         self.correct_grasps = 0
         self.holding: str | None = None
-        initial = [b for b in self.blocks if self.variant != "endless" or int(b.split("_")[1]) < 3]
+        clutter = [b for b in self.blocks if self.colour(b) == "clutter"]
+        initial = [b for b in self.blocks if b not in clutter and (not self.endless or int(b.split("_")[1]) < 3)]
         if self.layout == "rack":
             self.slots = rack_slots(rng)
-            xy = self.slots[rng.permutation(len(self.slots))[:len(initial)]]
+            order = rng.permutation(len(self.slots))
+            xy = self.slots[order[:len(initial)]]
             xy = xy + rng.uniform(-SLOT_JITTER, SLOT_JITTER, xy.shape)
         else:
             xy = sample_positions(rng, len(initial), 0.075, self.block_x, self.block_y)
         for b, p in zip(initial, xy):
             self._put_on_table(b, p, rng)
+        if clutter:  # :clutter (a rack layout) draws after the endless variant's scene, which it keeps
+            n = int(rng.integers(0, MAX_CLUTTER + 1))
+            for b, slot in zip(clutter[:n], order[len(initial):]):
+                self.env.set_rgba(f"{b}_box", hue_colour(rng, CLUTTER_HUES))
+                self._put_on_table(b, self.slots[slot] + rng.uniform(-SLOT_JITTER, SLOT_JITTER, 2), rng)
         for b in self.blocks:
             if b not in self.on_table:
                 self.env.set_body(b, [0.0, 0.0, HIDDEN_Z])
@@ -192,7 +217,7 @@ class SortBlocks(Task):
             self.log("place", b)
             if not self.done and self.colour(b) == self.expected_colour:
                 self.complete_stage()
-                if self.variant == "endless":
+                if self.endless:
                     self._restock()
         else:  # drops onto the table where it is
             self.env.set_body(b, [p[0], p[1], HALF])
