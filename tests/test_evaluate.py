@@ -62,9 +62,11 @@ def test_inject_states_and_endless(tmp_path, monkeypatch):
     assert {i for i in policy.injected} == {0, 1}
     monkeypatch.setattr(sb, "ENDLESS_GOAL", 3)
     env = make_env("sort_blocks:endless", image_size=48)
+    logged = []
     s = evaluate(ExpertPolicy(env), "sort_blocks", trials=1, out=tmp_path / "endless", env=env, endless=True,
-                 log=lambda m: None)
+                 log=logged.append)
     assert s["endless"]["correct_grasps"] == [3]
+    assert "trial 1/1: 3 placements, 3 correct grasps" in logged[0], logged  # not "3/4 stages"
     with pytest.raises(ValueError, match="--endless"):
         evaluate(ExpertPolicy(env), "push_buttons", trials=1, endless=True)
     with pytest.raises(ValueError, match="--endless: cannot combine with variant 'distracting'.*endless, clutter"):

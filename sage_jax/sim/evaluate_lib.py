@@ -246,8 +246,11 @@ def evaluate(policy, task: str, trials: int = 20, out=None, *, video: bool = Fal
     for i in range(int(trials)):
         r = run_trial(env, policy, evaluation_seed(seed, i), max_steps, inject, keep_frames=video and out is not None,
                       steps_per_chunk=steps_per_chunk)
+        # an endless trial counts placements past the 4 stages: "12 placements", not "12/4 stages"
+        progress = (f"{r['stages_completed']} placements" if endless
+                    else f"{r['stages_completed']}/{env.spec.num_stages} stages")
         if out is not None:
-            title = (f"{task_name} trial {i} seed {r['seed']}: {r['stages_completed']}/{env.spec.num_stages} stages"
+            title = (f"{task_name} trial {i} seed {r['seed']}: {progress}"
                      + (f", failed: {r['failure_reason']}" if r["failed"] else ""))
             save_png(out / "timelines" / f"trial_{i:03d}.png",
                      draw_timeline(r["stage_probs"], r["truth"], env.spec.stage_names, title))
@@ -261,7 +264,7 @@ def evaluate(policy, task: str, trials: int = 20, out=None, *, video: bool = Fal
         r.pop("stage_probs")
         r.pop("truth")
         per_trial.append(r)
-        log(f"evaluate {task_name}: trial {i + 1}/{trials}: {r['stages_completed']}/{env.spec.num_stages} stages"
+        log(f"evaluate {task_name}: trial {i + 1}/{trials}: {progress}"
             + (f", {r['correct_grasps']} correct grasps" if endless else "")
             + (f", failed ({r['failure_reason']})" if r["failed"] else "") + f", {r['seconds']:.1f} s")
     completed = [r["stages_completed"] for r in per_trial]
