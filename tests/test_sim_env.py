@@ -20,6 +20,8 @@ def push_env():
 def test_parse_task_and_unknown_names():
     assert parse_task("push_buttons") == ("push_buttons", None)
     assert parse_task("sort_blocks:endless") == ("sort_blocks", "endless")
+    from sage_jax.sim.registry import is_endless
+    assert is_endless("sort_blocks", "clutter") and not is_endless("push_buttons", "clutter")  # keyed by task
     assert "wipe_dish:distracting" in list_tasks()
     with pytest.raises(ValueError, match="push_buttons:distracting"):
         parse_task("push_button")

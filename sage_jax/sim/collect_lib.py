@@ -21,7 +21,7 @@ import numpy as np
 
 from sage_jax.data.dataset import Dataset, Labels
 from sage_jax.sim import scene
-from sage_jax.sim.registry import parse_task
+from sage_jax.sim.registry import endless_names, parse_task
 from sage_jax.sim.rollout import check_detour
 
 MAX_ATTEMPTS = 5
@@ -131,13 +131,13 @@ def collect(task: str, episodes: int, out, workers: int = 2, image_size: int = 9
         raise ValueError(f"near_miss={near_miss}: expected a probability per attempt in [0, 1] (0 = none)")
     check_detour(detour, expert, name)
     if placements:
+        for_endless = f"flag --placements is for {' and '.join(endless_names())}"
         if not hasattr(probe.task, "set_goal"):
-            raise ValueError(f"placements={placements}: task {name!r} has no endless variant (flag --placements is "
-                             f"for sort_blocks:endless and sort_blocks:clutter)")
+            raise ValueError(f"placements={placements}: task {name!r} has no endless variant ({for_endless})")
         try:
             probe.task.set_goal(placements)
         except ValueError as e:
-            raise ValueError(f"{e} (flag --placements is for sort_blocks:endless and sort_blocks:clutter)") from None
+            raise ValueError(f"{e} ({for_endless})") from None
     ds = _open_or_create(out, name, variant, image_size, boundary, seed, probe.spec, probe.task.version,
                          perturb, near_miss, detour, placements)
     probe.close()

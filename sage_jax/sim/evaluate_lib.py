@@ -29,7 +29,7 @@ import cv2
 import numpy as np
 
 from sage_jax.policy_api import check_steps_per_chunk
-from sage_jax.sim.registry import ENDLESS_VARIANTS, parse_task
+from sage_jax.sim.registry import ENDLESS_VARIANTS, is_endless, parse_task
 from sage_jax.sim.timeline import draw_timeline, save_png
 
 
@@ -222,11 +222,11 @@ def evaluate(policy, task: str, trials: int = 20, out=None, *, video: bool = Fal
     if endless:
         if name != "sort_blocks":
             raise ValueError(f"flag --endless: the endless protocol exists for sort_blocks only, not {name!r}")
-        if variant not in (None, *ENDLESS_VARIANTS):
+        if variant is not None and not is_endless(name, variant):
             raise ValueError(f"flag --endless: cannot combine with variant {variant!r} (the endless variants: "
-                             f"{', '.join(ENDLESS_VARIANTS)})")
+                             f"{', '.join(ENDLESS_VARIANTS[name])})")
         variant = variant or "endless"
-    endless = name == "sort_blocks" and variant in ENDLESS_VARIANTS
+    endless = is_endless(name, variant)
     if env is None:
         cam = dict(policy.spec.cameras).get("camera0")
         size = int(cam[0]) if cam is not None and int(cam[0]) == int(cam[1]) else 96

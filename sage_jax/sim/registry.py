@@ -10,8 +10,18 @@ VARIANTS = {
     "sort_blocks": (None, "distracting", "endless", "patch", "scattered", "clutter"),
     "wipe_dish": (None, "distracting", "scattered"),
 }
-# the sort_blocks variants that restock the table and count placements up to a goal (the endless protocol)
-ENDLESS_VARIANTS = ("endless", "clutter")
+# per task, the variants that restock the table and count placements up to a goal (the endless protocol)
+ENDLESS_VARIANTS = {"sort_blocks": ("endless", "clutter")}
+
+
+def is_endless(task: str, variant: str | None) -> bool:
+    """Whether ``task:variant`` runs the endless protocol (push_buttons:clutter, say, does not)."""
+    return variant in ENDLESS_VARIANTS.get(task, ())
+
+
+def endless_names() -> list[str]:
+    """Every ``task:variant`` name of an endless variant, e.g. for the messages of flags that need one."""
+    return [f"{t}:{v}" for t, vs in ENDLESS_VARIANTS.items() for v in vs]
 
 
 def list_tasks() -> list[str]:

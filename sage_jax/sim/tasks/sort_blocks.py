@@ -35,7 +35,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from sage_jax.sim.registry import ENDLESS_VARIANTS
+from sage_jax.sim.registry import endless_names, is_endless
 from sage_jax.sim.tasks.base import Task, hue_colour, sample_positions
 
 COLOURS = {
@@ -92,7 +92,7 @@ class SortBlocks(Task):
 
     def __init__(self, variant):
         super().__init__(variant)
-        self.endless = variant in ENDLESS_VARIANTS
+        self.endless = is_endless(self.name, variant)
         self.max_steps = 6000 if self.endless else 500
         self.goal = ENDLESS_GOAL  # endless: the placements that end a trial (set_goal)
         n = 4 if self.endless else 3
@@ -111,8 +111,8 @@ class SortBlocks(Task):
     def set_goal(self, placements: int) -> None:
         """Endless variants: end an episode after ``placements`` correct placements (the protocol's 50 by default)."""
         if not self.endless:
-            raise ValueError(f"placements={placements}: only the endless variants (sort_blocks:endless, "
-                             f"sort_blocks:clutter) end after a number of placements, "
+            raise ValueError(f"placements={placements}: only the endless variants ({', '.join(endless_names())}) "
+                             f"end after a number of placements, "
                              f"not sort_blocks{':' + self.variant if self.variant else ''}")
         if not 1 <= int(placements) <= ENDLESS_GOAL:
             raise ValueError(f"placements={placements}: expected 1..{ENDLESS_GOAL}")
