@@ -36,8 +36,8 @@ DETOUR=${DETOUR-0.4}
 # the standard and distracting variants), e.g. TRAIN_VARIANTS=push_buttons:clutter
 TRAIN_VARIANTS=${TRAIN_VARIANTS-push_buttons:clutter sort_blocks:endless}
 # placements after which a demonstration of sort_blocks:endless ends (sage_jax.collect --placements; used when
-# TRAIN_VARIANTS names sort_blocks:endless or sort_blocks:clutter, the endless variant with blocks of other
-# colours in the rack): past 4, the stage wraps from blue_2 to red_1 once
+# TRAIN_VARIANTS names one of the endless variants: sort_blocks:endless, or :clutter / :clutter_near, the
+# endless variant with blocks of other colours in the rack): past 4, the stage wraps from blue_2 to red_1 once
 PLACEMENTS=${PLACEMENTS-6}
 # training steps per task where they differ from the config's, as task=steps (both methods alike; empty:
 # the config's 6000 for every task). sort_blocks and wipe_dish train for 9000. On sort_blocks (whose
@@ -65,7 +65,9 @@ for task in $TASKS; do
   source_task=$task
   for tv in $TRAIN_VARIANTS; do [ "${tv%%:*}" = "$task" ] && source_task=$tv; done
   detour=$([ "$task" = sort_blocks ] && echo "$DETOUR" || echo 0)
-  case $source_task in sort_blocks:endless|sort_blocks:clutter) placements=$PLACEMENTS ;; *) placements=0 ;; esac
+  # the endless variants (sage_jax.sim.registry.ENDLESS_VARIANTS) take PLACEMENTS, the others 0
+  placements=$($PY -c "import sys; from sage_jax.sim.registry import is_endless, parse_task
+print($PLACEMENTS if is_endless(*parse_task(sys.argv[1])) else 0)" "$source_task") || exit 1
   say "$task: dataset ($EPISODES episodes of $source_task) -> $data"
   $PY -m sage_jax.collect --task "$source_task" --episodes "$EPISODES" --image_size "$IMAGE_SIZE" \
     --perturb "$PERTURB" --near_miss "$NEAR_MISS" --detour "$detour" \

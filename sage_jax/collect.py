@@ -32,7 +32,8 @@ _NEAR_MISS = flags.DEFINE_float("near_miss", 0.0, "probability per press, grasp 
 _DETOUR = flags.DEFINE_float("detour", 0.0, "sort_blocks: probability per approach that the arm first hovers over a "
                              "block of another colour, recorded actions heading for the right block "
                              "(sage_jax.sim.experts.sort_blocks); 0 = none")
-_PLACEMENTS = flags.DEFINE_integer("placements", 0, "sort_blocks:endless and :clutter: end each episode after "
+_PLACEMENTS = flags.DEFINE_integer("placements", 0, "the endless variants (sort_blocks:endless, :clutter, "
+                                  ":clutter_near): end each episode after "
                                   "this many placements (e.g. 6: past the 4th the demonstrations show the stage "
                                   "wrapping from blue_2 to red_1, as the endless protocol does); 0 = the endless "
                                   "protocol's 50")

@@ -10,13 +10,13 @@ from sage_jax.sim.collect_lib import collect
 from sage_jax.sim.rollout import expert_episode
 
 
-@pytest.mark.parametrize("task", ["sort_blocks:endless", "sort_blocks:clutter"])
+@pytest.mark.parametrize("task", ["sort_blocks:endless", "sort_blocks:clutter", "sort_blocks:clutter_near"])
 def test_an_endless_demonstration_ends_after_its_placements_and_shows_the_wrap(task):
     env = make_env(task, image_size=32)
     try:
         env.task.set_goal(5)
         ep = expert_episode(env, make_expert(env, seed=1), 1)
-        if task == "sort_blocks:clutter":  # seed 1 sets out one clutter block, which the expert leaves alone
+        if task != "sort_blocks:endless":  # seed 1 sets out one clutter block, which the expert leaves alone
             assert env.task.table_blocks() and "clutter_0" in env.task.on_table
         assert ep["info"]["success"] and env.task.completed == 5 and not env.task.failed
         places = [s for k, _, s in env.task.events if k == "place"]

@@ -22,6 +22,7 @@ def test_parse_task_and_unknown_names():
     assert parse_task("sort_blocks:endless") == ("sort_blocks", "endless")
     from sage_jax.sim.registry import is_endless
     assert is_endless("sort_blocks", "clutter") and not is_endless("push_buttons", "clutter")  # keyed by task
+    assert is_endless("sort_blocks", "clutter_near")
     assert "wipe_dish:distracting" in list_tasks()
     with pytest.raises(ValueError, match="push_buttons:distracting"):
         parse_task("push_button")
@@ -163,17 +164,19 @@ def test_push_buttons_clutter_variant():
         env.close()
 
 
-def test_sort_blocks_clutter_variant():
+@pytest.mark.parametrize("variant, task_gap, any_gap", [("clutter", 40, 25), ("clutter_near", 20, 20)])
+def test_sort_blocks_clutter_variant(variant, task_gap, any_gap):
     # :clutter (a variant to train on): the endless variant's scene for the same seed, plus 0-2 blocks in the
     # rack's free slots, in saturated colours at least 40° of hue from red and blue and 25° from the
     # distracting yellow and green; it restocks and counts like :endless, and grasping one is a failure.
+    # :clutter_near is the same with hues down to 20° from all four, the orange between red and yellow too.
     import colorsys
     from sage_jax.sim.tasks import sort_blocks as sb
-    assert "sort_blocks:clutter" in list_tasks()
+    assert f"sort_blocks:{variant}" in list_tasks()
     hue = {c: colorsys.rgb_to_hsv(*map(float, sb.COLOURS[c].split()[:3]))[0] * 360
            for c in ("red", "blue", "yellow", "green")}
-    plain, env = make_env("sort_blocks:endless", image_size=32), make_env("sort_blocks:clutter", image_size=32)
-    counts, clutter_seed = set(), None
+    plain, env = make_env("sort_blocks:endless", image_size=32), make_env(f"sort_blocks:{variant}", image_size=32)
+    counts, clutter_seed, hues = set(), None, []
     try:
         assert env.task.endless and env.task.goal == 50 and env.task.max_steps == plain.task.max_steps
         for seed in range(30):
@@ -194,12 +197,16 @@ def test_sort_blocks_clutter_variant():
                 h, sat, v = colorsys.rgb_to_hsv(*map(float, rgba[:3]))
                 assert sat >= 0.6 - 1e-6 and v >= 0.6 - 1e-6, (seed, b, rgba)
                 gap = {c: abs((h * 360 - t + 180) % 360 - 180) for c, t in hue.items()}
-                assert min(gap["red"], gap["blue"]) >= 40 - 1e-6 and min(gap.values()) >= 25 - 1e-6, (seed, b, gap)
+                assert min(gap["red"], gap["blue"]) >= task_gap - 1e-6, (seed, b, gap)
+                assert min(gap.values()) >= any_gap - 1e-6, (seed, b, gap)
+                hues.append(h * 360)
             for b in set(env.task.blocks) - set(env.task.on_table):  # left out or spare: under the table
                 assert env.body_pos(b)[2] < -0.4, (seed, b)
             if extra and clutter_seed is None:
                 clutter_seed = seed
         assert counts == {0, 1, 2}
+        # between red and yellow (orange): only :clutter_near has hard negatives there
+        assert any(hue["red"] < h < hue["yellow"] for h in hues) == (variant == "clutter_near"), sorted(hues)
         env.reset(seed=clutter_seed)
         p = env.body_pos("clutter_0")
         for z, w, n in ((0.12, OPEN, 25), (0.02, OPEN, 15), (0.02, CLOSED, 5)):
@@ -349,3 +356,22 @@ def test_sort_blocks_layout():
         assert max(abs(y) for y in yaws) > sb.BLOCK_YAW + 0.1
     finally:
         env.close()
+
+
+def test_hue_colour_draws_its_ranges_by_width_or_by_weights():
+    import colorsys
+    from sage_jax.sim.tasks.base import hue_colour
+    hues = ((10.0, 20.0), (100.0, 190.0))
+
+    def share_of_first(weights, n=2000):
+        rng = np.random.default_rng(0)
+        h = [colorsys.rgb_to_hsv(*hue_colour(rng, hues, weights=weights)[:3])[0] * 360 for _ in range(n)]
+        assert all(10 - 1e-6 <= x <= 20 + 1e-6 or 100 - 1e-6 <= x <= 190 + 1e-6 for x in h)
+        return np.mean([x < 50 for x in h])
+
+    assert abs(share_of_first(None) - 0.1) < 0.03  # by width: 10 of 100 degrees
+    assert abs(share_of_first((1.0, 1.0)) - 0.5) < 0.04
+    assert share_of_first((1.0, 0.0)) == 1.0
+    for bad in ((1.0,), (1.0, -1.0), (0.0, 0.0)):
+        with pytest.raises(ValueError, match="expected 2 non-negative weights, one per hue range"):
+            hue_colour(np.random.default_rng(0), hues, weights=bad)

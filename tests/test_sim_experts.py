@@ -40,9 +40,10 @@ def test_expert_ignores_the_clutter_buttons():
     env.close()
 
 
-def test_expert_leaves_the_clutter_blocks_alone():
-    # sort_blocks:clutter, on a seed with two clutter blocks (seed 4): four placements, none of a clutter block
-    env = make_env("sort_blocks:clutter", image_size=48)
+@pytest.mark.parametrize("task", ["sort_blocks:clutter", "sort_blocks:clutter_near"])
+def test_expert_leaves_the_clutter_blocks_alone(task):
+    # sort_blocks:clutter(_near), on a seed with two clutter blocks (seed 4): four placements, none of a clutter block
+    env = make_env(task, image_size=48)
     env.task.set_goal(4)
     r = expert_episode(env, make_expert(env, seed=4), 4)
     assert r["info"]["success"], r["info"]

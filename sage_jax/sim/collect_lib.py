@@ -112,7 +112,7 @@ def collect(task: str, episodes: int, out, workers: int = 2, image_size: int = 9
     retried (`sage_jax.sim.perturb.NearMiss`); the recorded actions stay the expert's. 0 = none.
     detour: probability per approach that the expert first hovers over a block of another colour, the
     recorded actions heading for the right block (`sage_jax.sim.experts.sort_blocks`; sort_blocks only).
-    placements: endless variants (sort_blocks:endless, sort_blocks:clutter): end each episode after this
+    placements: endless variants (`sage_jax.sim.registry.ENDLESS_VARIANTS`): end each episode after this
     many placements, so that the demonstrations show the stage wrapping from the last stage to the first;
     0 = the protocol's goal (50).
 

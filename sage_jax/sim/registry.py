@@ -7,11 +7,11 @@ from sage_jax.sim.tasks.base import Task
 # every task and its variants (None: the standard task); the one list of them
 VARIANTS = {
     "push_buttons": (None, "distracting", "scattered", "clutter"),
-    "sort_blocks": (None, "distracting", "endless", "patch", "scattered", "clutter"),
+    "sort_blocks": (None, "distracting", "endless", "patch", "scattered", "clutter", "clutter_near"),
     "wipe_dish": (None, "distracting", "scattered"),
 }
 # per task, the variants that restock the table and count placements up to a goal (the endless protocol)
-ENDLESS_VARIANTS = {"sort_blocks": ("endless", "clutter")}
+ENDLESS_VARIANTS = {"sort_blocks": ("endless", "clutter", "clutter_near")}
 
 
 def is_endless(task: str, variant: str | None) -> bool:

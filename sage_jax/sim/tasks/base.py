@@ -133,11 +133,15 @@ def sample_positions(rng: np.random.Generator, n: int, min_dist: float, x_range=
     raise RuntimeError(f"could not place {n} objects {min_dist} m apart in x {x_range}, y {y_range}")
 
 
-def hue_colour(rng: np.random.Generator, hues, saturation=(0.6, 0.95), value=(0.6, 0.95)) -> np.ndarray:
-    """An RGBA colour drawn from hue ranges (degrees, ``((lo, hi), ...)``, each range weighted by its width),
-    with saturation and value uniform in their ranges: the colours of the :clutter variants' extra objects."""
-    widths = np.array([hi - lo for lo, hi in hues])
-    lo, hi = hues[int(rng.choice(len(widths), p=widths / widths.sum()))]
+def hue_colour(rng: np.random.Generator, hues, saturation=(0.6, 0.95), value=(0.6, 0.95),
+               weights=None) -> np.ndarray:
+    """An RGBA colour drawn from hue ranges (degrees, ``((lo, hi), ...)``, each range weighted by its width,
+    or by ``weights`` where given), with saturation and value uniform in their ranges: the colours of the
+    :clutter variants' extra objects."""
+    weights = np.array([hi - lo for lo, hi in hues] if weights is None else weights, float)
+    if weights.shape != (len(hues),) or np.any(weights < 0) or weights.sum() <= 0:
+        raise ValueError(f"weights={weights.tolist()}: expected {len(hues)} non-negative weights, one per hue range")
+    lo, hi = hues[int(rng.choice(len(weights), p=weights / weights.sum()))]
     hue = (rng.uniform(lo, hi) % 360.0) / 360.0
     s, v = rng.uniform(*saturation), rng.uniform(*value)
     return np.array([*colorsys.hsv_to_rgb(hue, s, v), 1.0])

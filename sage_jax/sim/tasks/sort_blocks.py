@@ -16,6 +16,10 @@ colours are saturated hues away from red and blue and from the distracting varia
 takes one, and grasping one is a wrong-order failure. The clutter blocks stay where they are for the whole
 episode and are never restocked.
 
+``clutter_near``: ``clutter`` with hues nearer the task's and the distracting variant's colours
+(NEAR_CLUTTER_HUES: every gap at least 20° from red, yellow, green and blue, orange included), hard
+negatives for the colour a block has; the same scenes as ``clutter`` for the same seed, other colours.
+
 Layouts:
 - default (and ``:distracting``, ``:endless``): a rack of 2 x 4 slots in front of the bin, 11 cm by 8.5 cm
   apart, as blocks are set out for sorting. The standard task's 3 red and 3 blue blocks take 6 of the 8
@@ -50,6 +54,12 @@ COLOURS = {
 # the distracting variant's yellow (53°) and green (125°)
 MAX_CLUTTER = 2
 CLUTTER_HUES = ((78.0, 100.0), (151.0, 187.0), (268.0, 321.0))
+# :clutter_near: hard negatives. Every gap that lies at least 20° from all four of red (2°), yellow (53°),
+# green (125°) and blue (227°), each gap drawn as often as the others, and the narrow orange one between red
+# and yellow twice as often: the 2026-12-22 :clutter run, whose hues leave that gap empty, read the unseen
+# yellow as red
+NEAR_CLUTTER_HUES = ((22.0, 32.0), (73.0, 105.0), (146.0, 207.0), (248.0, 341.0))
+NEAR_CLUTTER_WEIGHTS = (2.0, 1.0, 1.0, 1.0)
 HALF = 0.02  # block half size
 GRIP_WIDTH = 2 * HALF
 HIDDEN_Z = -0.5  # where blocks in the bin go (under the table)
@@ -99,8 +109,10 @@ class SortBlocks(Task):
         self.blocks = [f"{c}_{i}" for c in ("red", "blue") for i in range(n)]
         if variant == "distracting":
             self.blocks += ["yellow_0", "green_0"]
-        if variant == "clutter":
+        if variant in ("clutter", "clutter_near"):
             self.blocks += [f"clutter_{i}" for i in range(MAX_CLUTTER)]
+        self.clutter_hues, self.clutter_weights = ((NEAR_CLUTTER_HUES, NEAR_CLUTTER_WEIGHTS)
+                                                   if variant == "clutter_near" else (CLUTTER_HUES, None))
         self.grip_widths = {b: GRIP_WIDTH for b in self.blocks}
         self.layout = variant if variant in ("patch", "scattered") else "rack"
         scattered = variant == "scattered"
@@ -178,7 +190,7 @@ class SortBlocks(Task):
         if clutter:  # :clutter (a rack layout) draws after the endless variant's scene, which it keeps
             n = int(rng.integers(0, MAX_CLUTTER + 1))
             for b, slot in zip(clutter[:n], order[len(initial):]):
-                self.env.set_rgba(f"{b}_box", hue_colour(rng, CLUTTER_HUES))
+                self.env.set_rgba(f"{b}_box", hue_colour(rng, self.clutter_hues, weights=self.clutter_weights))
                 self._put_on_table(b, self.slots[slot] + rng.uniform(-SLOT_JITTER, SLOT_JITTER, 2), rng)
         for b in self.blocks:
             if b not in self.on_table:
