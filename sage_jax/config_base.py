@@ -50,6 +50,9 @@ def default_config() -> ml_collections.ConfigDict:
     c.model.vision.stem_pool = True
     c.model.vision.num_keypoints = 32
     c.model.vision.feature_dim = 64
+    # > 0: the encoder also reads its last feature map at every position, 1x1-convolved to this many
+    # channels, beside the spatial-softmax keypoints (sage_jax.models.vision.ResNetEncoder); 0: keypoints only
+    c.model.vision.grid_channels = 0
     c.model.vision.share_across_cameras = False
     # keep only the encoder's convolution outputs for the backward pass and recompute its GroupNorms,
     # ReLUs and max-pool (sage_jax.models.remat): the same gradients, about a third less training memory

@@ -41,6 +41,9 @@ class ModelSpec:
     stem_pool: bool = True
     num_keypoints: int = 32
     vision_feature_dim: int = 64
+    # > 0: the encoder's Dense layer also reads its last feature map, 1x1-convolved to this many channels
+    # (ResNetEncoder.grid_channels); 0: keypoints only (Diffusion Policy's encoder)
+    vision_grid_channels: int = 0
     share_vision: bool = False
     # keep only the convolutions' outputs of the vision encoder for the backward pass (encode_frames)
     vision_remat: bool = False
@@ -67,7 +70,7 @@ class ModelSpec:
 
 def vision_encoder(s: ModelSpec, name: str | None = None) -> ResNetEncoder:
     return ResNetEncoder(s.vision_widths, s.vision_blocks, s.stem_kernel, s.stem_stride, s.stem_pool,
-                         s.num_keypoints, s.vision_feature_dim, s.matmul_dtype, name=name)
+                         s.num_keypoints, s.vision_feature_dim, s.vision_grid_channels, s.matmul_dtype, name=name)
 
 
 def vision_param_key(s: ModelSpec, camera: str) -> str:

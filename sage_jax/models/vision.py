@@ -108,8 +108,18 @@ def spatial_softmax(features, temperature: float = 1.0):
     return jnp.einsum("npk,pc->nkc", attention, grid)
 
 
+def grid_features(maps):
+    """A feature map [N, H, W, C] flattened to [N, H * W * C]: each channel's response at each position."""
+    return maps.reshape(maps.shape[0], -1)
+
+
 class ResNetEncoder(nn.Module):
     """ResNet trunk -> 1x1 conv to ``num_keypoints`` maps -> spatial softmax -> Dense(feature_dim).
+
+    With ``grid_channels`` > 0 the Dense layer also reads the trunk's last feature map itself, through a
+    1x1 conv to that many channels, flattened over the map's positions (`grid_features`): what is where,
+    beside the keypoints' where. A keypoint is the softmax-weighted mean position of its map, so it does
+    not say how strongly the map responds, and a map that responds to two objects points between them.
 
     ``widths``/``blocks`` set depth and width: ResNet18 is widths (64, 128, 256, 512), blocks (2, 2, 2, 2)
     with a 7x7 stride-2 stem and max-pool. The parts (``stem``, ``BasicBlock_<i>``, ``head``) are also
@@ -123,6 +133,7 @@ class ResNetEncoder(nn.Module):
     stem_pool: bool = True
     num_keypoints: int = 32
     feature_dim: int = 64
+    grid_channels: int = 0
     # the 3x3 convolutions' matmuls (sage_jax.models.matmul). The stem keeps float32: with 3 input
     # channels its patches are narrow and as bfloat16 matmuls it was slower here (159 vs 65 ms forward).
     matmul_dtype: str = "float32"
@@ -144,7 +155,14 @@ class ResNetEncoder(nn.Module):
                 setattr(self, f"BasicBlock_{i}", BasicBlock(width, stride, self.matmul_dtype))
                 i += 1
         self.Conv_1 = nn.Conv(self.num_keypoints, (1, 1))
+        if self.grid_channels:
+            self.GridConv = nn.Conv(self.grid_channels, (1, 1))
         self.Dense_0 = nn.Dense(self.feature_dim)
+
+    @property
+    def head_params(self) -> tuple[str, ...]:
+        """The parameter names of `head`."""
+        return ("Conv_1", "Dense_0") + (("GridConv",) if self.grid_channels else ())
 
     def stem(self, images):
         x = self.Conv_0(images)
@@ -155,8 +173,10 @@ class ResNetEncoder(nn.Module):
         return getattr(self, f"BasicBlock_{i}")(x)
 
     def head(self, x):
-        keypoints = spatial_softmax(self.Conv_1(x)).reshape(x.shape[0], -1)
-        return nn.relu(self.Dense_0(keypoints))
+        features = spatial_softmax(self.Conv_1(x)).reshape(x.shape[0], -1)
+        if self.grid_channels:
+            features = jnp.concatenate([features, grid_features(self.GridConv(x))], axis=-1)
+        return nn.relu(self.Dense_0(features))
 
     def __call__(self, images):
         x = self.stem(images)
@@ -182,4 +202,4 @@ def encoder_apply(encoder: ResNetEncoder, params, images, remat: bool = False):
     x = part(("Conv_0", "GroupNorm_0"), ResNetEncoder.stem)(images)
     for i in range(encoder.num_blocks):
         x = part((f"BasicBlock_{i}",), functools.partial(ResNetEncoder.block, i=i))(x)
-    return part(("Conv_1", "Dense_0"), ResNetEncoder.head)(x)
+    return part(encoder.head_params, ResNetEncoder.head)(x)

@@ -41,6 +41,9 @@ def model_spec_from_config(config, dataset: Dataset | DatasetShapes) -> ModelSpe
     if not 1 <= m.n_action_steps <= m.horizon - m.n_obs_steps + 1:
         raise ValueError(f"model.n_action_steps={m.n_action_steps}: expected 1..horizon-n_obs_steps+1 "
                          f"({m.horizon - m.n_obs_steps + 1})")
+    if int(m.vision.grid_channels) < 0:
+        raise ValueError(f"model.vision.grid_channels={m.vision.grid_channels}: expected 0 (keypoints only) "
+                         "or a positive number of channels")
     d = config.diffusion  # the sampling settings the checkpoint will carry (evaluation, run_robot)
     check_sampling_overrides(float(d.guidance_scale), int(d.inference_steps), prefix="diffusion.",
                              guidance_min_noise=float(d.guidance_min_noise))
@@ -60,6 +63,7 @@ def model_spec_from_config(config, dataset: Dataset | DatasetShapes) -> ModelSpe
         stem_pool=bool(m.vision.stem_pool),
         num_keypoints=int(m.vision.num_keypoints),
         vision_feature_dim=int(m.vision.feature_dim),
+        vision_grid_channels=int(m.vision.grid_channels),
         share_vision=bool(m.vision.share_across_cameras),
         vision_remat=bool(m.vision.remat),
         state_hidden_dim=int(m.state.hidden_dim),
