@@ -6,6 +6,7 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from sage_jax.models.sage import SAGE, ModelSpec, encode_frames, init_params, vision_encoder
 from sage_jax.training.builder import model_spec_from_json, model_spec_to_json
@@ -65,7 +66,6 @@ def test_a_spec_saved_before_the_grid_readout_loads_without_it():
 
 
 def test_the_config_key_reaches_the_spec_and_a_negative_count_names_it(synthetic_dataset):
-    import pytest
     from configs_loader import load_config
     from sage_jax.training.builder import model_spec_from_config
 

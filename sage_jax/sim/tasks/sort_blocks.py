@@ -60,6 +60,9 @@ CLUTTER_HUES = ((78.0, 100.0), (151.0, 187.0), (268.0, 321.0))
 # yellow as red
 NEAR_CLUTTER_HUES = ((22.0, 32.0), (73.0, 105.0), (146.0, 207.0), (248.0, 341.0))
 NEAR_CLUTTER_WEIGHTS = (2.0, 1.0, 1.0, 1.0)
+# the variants with clutter blocks, and the hue ranges and weights their colours are drawn from (hue_colour;
+# None: by the ranges' widths)
+CLUTTER_COLOURS = {"clutter": (CLUTTER_HUES, None), "clutter_near": (NEAR_CLUTTER_HUES, NEAR_CLUTTER_WEIGHTS)}
 HALF = 0.02  # block half size
 GRIP_WIDTH = 2 * HALF
 HIDDEN_Z = -0.5  # where blocks in the bin go (under the table)
@@ -109,10 +112,8 @@ class SortBlocks(Task):
         self.blocks = [f"{c}_{i}" for c in ("red", "blue") for i in range(n)]
         if variant == "distracting":
             self.blocks += ["yellow_0", "green_0"]
-        if variant in ("clutter", "clutter_near"):
+        if variant in CLUTTER_COLOURS:
             self.blocks += [f"clutter_{i}" for i in range(MAX_CLUTTER)]
-        self.clutter_hues, self.clutter_weights = ((NEAR_CLUTTER_HUES, NEAR_CLUTTER_WEIGHTS)
-                                                   if variant == "clutter_near" else (CLUTTER_HUES, None))
         self.grip_widths = {b: GRIP_WIDTH for b in self.blocks}
         self.layout = variant if variant in ("patch", "scattered") else "rack"
         scattered = variant == "scattered"
@@ -190,7 +191,8 @@ class SortBlocks(Task):
         if clutter:  # :clutter (a rack layout) draws after the endless variant's scene, which it keeps
             n = int(rng.integers(0, MAX_CLUTTER + 1))
             for b, slot in zip(clutter[:n], order[len(initial):]):
-                self.env.set_rgba(f"{b}_box", hue_colour(rng, self.clutter_hues, weights=self.clutter_weights))
+                hues, weights = CLUTTER_COLOURS[self.variant]
+                self.env.set_rgba(f"{b}_box", hue_colour(rng, hues, weights=weights))
                 self._put_on_table(b, self.slots[slot] + rng.uniform(-SLOT_JITTER, SLOT_JITTER, 2), rng)
         for b in self.blocks:
             if b not in self.on_table:
