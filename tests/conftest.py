@@ -84,8 +84,7 @@ _OPT_LEVEL_FLAG = "--xla_backend_optimization_level"
 def _start_training(workdir, dataset, overrides) -> None:
     """Starts `python -m sage_jax.train` on the tiny config with ``overrides`` in the background, at XLA's
     default optimisation level whatever level XLA_FLAGS sets for the suite; its log and exit status go
-    to ``workdir``.log and ``workdir``.rc. It is stopped if this process exits first."""
-    import subprocess
+    to ``workdir``.log and ``workdir``.rc. It is stopped if this process exits first (`_run_detached`)."""
     import sys
     from pathlib import Path
 
@@ -96,10 +95,36 @@ def _start_training(workdir, dataset, overrides) -> None:
             "--workdir", str(workdir), f"--config.dataset={dataset.root}"]
     args += [f"--config.{key}={value}" for key, value in overrides.items()]
     workdir = Path(workdir)
-    script = 'log=$1; rc=$2; shift 2; "$@" > "$log" 2>&1; echo $? > "$rc.part" && mv "$rc.part" "$rc"'
-    proc = subprocess.Popen(["sh", "-c", script, "sh", f"{workdir}.log", f"{workdir}.rc"] + args, cwd=root, env=env,
+    _run_detached(args, Path(f"{workdir}.log"), Path(f"{workdir}.rc"), cwd=root, env=env)
+
+
+# `_run_detached`'s shell: runs the command with its output in $1 and, once it ends, its exit status in $2. A
+# watchdog beside it stops the whole run when the process that started it is gone, even when that process was
+# SIGKILLed (an xdist worker killed by a time-out, and no atexit ran): the shell is then re-parented, so its
+# parent pid in /proc changes, which holds even while the dead parent is an unreaped zombie. The watchdog
+# writes "killed" to $2, so that processes waiting on the run fail at once, naming the reason in $1.
+_DETACHED_SCRIPT = r"""log=$1; rc=$2; shift 2; parent=$PPID
+if [ -r /proc/$$/stat ]; then
+  ( while [ "$(cut -d' ' -f4 /proc/$$/stat)" = "$parent" ]; do sleep 1; done
+    echo "[conftest] process $parent, which started this run, exited; the run is stopped" >> "$log"
+    echo killed > "$rc.part" && mv "$rc.part" "$rc"; kill -KILL 0 ) &
+  watchdog=$!
+fi
+"$@" > "$log" 2>&1; status=$?
+[ -n "${watchdog:-}" ] && kill "$watchdog" 2>/dev/null
+echo $status > "$rc.part" && mv "$rc.part" "$rc"
+"""
+
+
+def _run_detached(args, log, rc, *, cwd=None, env=None):
+    """Starts ``args`` in a session of its own with its output in ``log`` and its exit status (or "killed")
+    written to ``rc`` when it ends. It is stopped when this process exits, normally (atexit) or not (the
+    watchdog of `_DETACHED_SCRIPT`). Returns the Popen of its shell."""
+    import subprocess
+    proc = subprocess.Popen(["sh", "-c", _DETACHED_SCRIPT, "sh", str(log), str(rc)] + list(args), cwd=cwd, env=env,
                             start_new_session=True)
     atexit.register(_stop, proc)
+    return proc
 
 
 def _stop(proc) -> None:
@@ -125,6 +150,9 @@ def _wait_for_training(workdir, timeout_s: float = 3600.0):
                                f"(log: {workdir}.log)")
         time.sleep(1.0)
     status = rc.read_text().strip()
+    if status == "killed":
+        log = Path(f"{workdir}.log").read_text()[-4000:]
+        raise RuntimeError(f"{workdir}: the fixture's `python -m sage_jax.train` was stopped:\n{log}")
     if status != "0":
         log = Path(f"{workdir}.log").read_text()[-4000:]
         raise RuntimeError(f"{workdir}: the fixture's `python -m sage_jax.train` exited with {status}:\n{log}")
