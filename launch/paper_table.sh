@@ -9,9 +9,10 @@
 #   METHODS=sage bash launch/paper_table.sh (SAGE on every task first; the baseline in a later sitting)
 # The demonstrations are made the way RESULTS.md's readings found best for SAGE: DART-style disturbances
 # (PERTURB=0.03), near misses that are retried (NEAR_MISS=0.1), and push_buttons recorded on its clutter
-# variant (extra buttons in colours the distracting variant does not use), and sort_blocks with wrong-colour
-# detours (DETOUR=0.4), and sort_blocks recorded on its endless variant cut after 6 placements (PLACEMENTS=6),
-# so its demonstrations show the stage wrapping from blue_2 to red_1 that the endless protocol needs.
+# variant (extra buttons in colours the distracting variant does not use), and sort_blocks recorded on its
+# clutter variant (the endless variant plus blocks in colours neither the task nor its distracting variant
+# uses) cut after 6 placements (PLACEMENTS=6), so its demonstrations show the stage wrapping from blue_2 to
+# red_1 that the endless protocol needs, with wrong-colour detours on 8 approaches in 10 (DETOUR=0.8).
 # PERTURB=0 NEAR_MISS=0 DETOUR=0 TRAIN_VARIANTS= gives the clean demonstrations of the earlier tables.
 # Collect into a new OUT after the tasks or experts change: a dataset directory is appended to, not replaced.
 set -euo pipefail
@@ -31,18 +32,18 @@ PERTURB=${PERTURB-0.03}
 NEAR_MISS=${NEAR_MISS-0.1}
 # probability per sort_blocks approach that the arm first hovers over a block of the other colour, the recorded
 # actions going to the right one (sage_jax.collect --detour; 0 = none; only sort_blocks has detours)
-DETOUR=${DETOUR-0.4}
+DETOUR=${DETOUR-0.8}
 # task:variant names to collect the demonstrations from instead of the standard task (evaluation stays on
 # the standard and distracting variants), e.g. TRAIN_VARIANTS=push_buttons:clutter
-TRAIN_VARIANTS=${TRAIN_VARIANTS-push_buttons:clutter sort_blocks:endless}
+TRAIN_VARIANTS=${TRAIN_VARIANTS-push_buttons:clutter sort_blocks:clutter}
 # placements after which a demonstration of sort_blocks:endless ends (sage_jax.collect --placements; used when
 # TRAIN_VARIANTS names one of the endless variants: sort_blocks:endless, or :clutter / :clutter_near, the
 # endless variant with blocks of other colours in the rack): past 4, the stage wraps from blue_2 to red_1 once
 PLACEMENTS=${PLACEMENTS-6}
 # training steps per task where they differ from the config's, as task=steps (both methods alike; empty:
 # the config's 6000 for every task). sort_blocks and wipe_dish train for 9000. On sort_blocks (whose
-# 6-placement demonstrations hold 84k frames, 1.5x the others') SAGE made 0.90 at the last stage against 0.75
-# at 6000, and on wipe_dish 0.95 against 0.85 (RESULTS.md, 2026-12-20). A 9000-step SAGE run takes 36-47
+# 6-placement demonstrations hold 84-92k frames, 3-4x the others') SAGE made 0.90 at the last stage against
+# 0.75 at 6000, and on wipe_dish 0.95 against 0.85 (RESULTS.md, 2026-12-20). A 9000-step SAGE run takes 36-49
 # minutes on 2 cores, depending on the machine's speed that day. A run marked TRAINED is skipped whatever
 # its steps: the training-time table of RESULTS.md shows each run's steps.
 TRAIN_STEPS=${TRAIN_STEPS-sort_blocks=9000 wipe_dish=9000}
