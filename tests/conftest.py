@@ -150,12 +150,10 @@ def _wait_for_training(workdir, timeout_s: float = 3600.0):
                                f"(log: {workdir}.log)")
         time.sleep(1.0)
     status = rc.read_text().strip()
-    if status == "killed":
-        log = Path(f"{workdir}.log").read_text()[-4000:]
-        raise RuntimeError(f"{workdir}: the fixture's `python -m sage_jax.train` was stopped:\n{log}")
     if status != "0":
         log = Path(f"{workdir}.log").read_text()[-4000:]
-        raise RuntimeError(f"{workdir}: the fixture's `python -m sage_jax.train` exited with {status}:\n{log}")
+        how = "was stopped" if status == "killed" else f"exited with {status}"
+        raise RuntimeError(f"{workdir}: the fixture's `python -m sage_jax.train` {how}:\n{log}")
     return _finish(workdir)
 
 

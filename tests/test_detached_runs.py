@@ -38,9 +38,10 @@ def _start(tmp_path, how):
     return starter, paths
 
 
-def _wait(path: Path, timeout_s: float = 15.0) -> None:
+def _wait_until(done, timeout_s: float) -> None:
+    """Polls ``done()`` until it is true or ``timeout_s`` has passed (the caller asserts which)."""
     deadline = time.monotonic() + timeout_s
-    while not path.exists() and time.monotonic() < deadline:
+    while not done() and time.monotonic() < deadline:
         time.sleep(0.1)
 
 
@@ -49,13 +50,11 @@ def test_a_sigkilled_starter_stops_its_run(tmp_path):
     starter, (pid, log, rc) = _start(tmp_path, "kill")
     assert starter.returncode == -9
     child = int(pid.read_text())
-    _wait(rc)
+    _wait_until(rc.exists, 15)
     assert rc.exists(), "no status was written after the process that started the run was killed"
     assert rc.read_text().strip() == "killed"
     assert "which started this run, exited" in log.read_text()
-    deadline = time.monotonic() + 5
-    while _alive(child) and time.monotonic() < deadline:
-        time.sleep(0.1)
+    _wait_until(lambda: not _alive(child), 5)
     assert not _alive(child), "the run outlived the process that started it"
 
 
@@ -63,9 +62,7 @@ def test_a_starter_that_exits_stops_its_run(tmp_path):
     starter, (pid, log, rc) = _start(tmp_path, "exit")
     assert starter.returncode == 0
     child = int(pid.read_text())
-    deadline = time.monotonic() + 5
-    while _alive(child) and time.monotonic() < deadline:
-        time.sleep(0.1)
+    _wait_until(lambda: not _alive(child), 5)
     assert not _alive(child), "atexit did not stop the run"
 
 
@@ -74,6 +71,6 @@ def test_a_run_that_ends_writes_its_status(tmp_path):
     from conftest import _run_detached
     log, rc = tmp_path / "run.log", tmp_path / "run.rc"
     _run_detached(["sh", "-c", "echo hello; exit 3"], log, rc)
-    _wait(rc)
+    _wait_until(rc.exists, 15)
     assert rc.read_text().strip() == "3"
     assert log.read_text().strip() == "hello"
