@@ -32,6 +32,9 @@ _NEAR_MISS = flags.DEFINE_float("near_miss", 0.0, "probability per press, grasp 
 _DETOUR = flags.DEFINE_float("detour", 0.0, "sort_blocks: probability per approach that the arm first hovers over a "
                              "block of another colour, recorded actions heading for the right block "
                              "(sage_jax.sim.experts.sort_blocks); 0 = none")
+_EMPTY_DETOUR = flags.DEFINE_float("empty_detour", 0.0, "sort_blocks: probability per approach that the arm "
+                                   "(also) hovers over an empty rack slot, recorded actions heading for the right "
+                                   "block (sage_jax.sim.experts.sort_blocks); 0 = none")
 _PLACEMENTS = flags.DEFINE_integer("placements", 0, "the endless variants (sort_blocks:endless, :clutter, "
                                   ":clutter_near): end each episode after "
                                   "this many placements (e.g. 6: past the 4th the demonstrations show the stage "
@@ -49,7 +52,7 @@ def main(argv) -> None:
         summary = collect(_TASK.value, _EPISODES.value, _OUT.value, workers=_WORKERS.value,
                           image_size=_IMAGE_SIZE.value, boundary=_BOUNDARY.value, seed=_SEED.value,
                           perturb=_PERTURB.value, near_miss=_NEAR_MISS.value, detour=_DETOUR.value,
-                          placements=_PLACEMENTS.value)
+                          placements=_PLACEMENTS.value, empty_detour=_EMPTY_DETOUR.value)
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         sys.exit(2)

@@ -1,5 +1,6 @@
 """Wrong-colour detours in the sort_blocks demonstrations (collect --detour): the arm hovers over a block of
-the other colour before it comes to the right one, while the recorded actions go straight to the right one."""
+the other colour before it comes to the right one, while the recorded actions go straight to the right one;
+empty-slot detours (collect --empty_detour) stop over a rack slot without a block the same way."""
 
 import numpy as np
 import pytest
@@ -9,12 +10,13 @@ from sage_jax.sim.collect_lib import collect
 from sage_jax.sim.rollout import expert_episode
 
 
-def _detour_rows(env, seed, rate, steps=700):
-    """Per step: recorded action, executed action, the expert's detour target (or None), and the xy of the
-    blocks on the table whose colour is not the next one."""
+def _detour_rows(env, seed, rate, steps=700, empty=0.0):
+    """Per step: recorded action, executed action, the expert's detour target (or None), the xy of the
+    blocks on the table whose colour is not the next one, and the xy of all the blocks on the table."""
     env.reset(seed=seed)
     expert = make_expert(env, seed=seed)
     expert.detour = rate
+    expert.empty_detour = empty
     rows = []
     for _ in range(steps):
         a = expert.act()
@@ -23,7 +25,8 @@ def _detour_rows(env, seed, rate, steps=700):
         executed[:3] += expert.executed_offset
         task = env.task
         wrong = [env.body_pos(b)[:2] for b in task.table_blocks() if task.colour(b) != task.expected_colour]
-        rows.append((a, executed, detour, np.array(wrong)))
+        table = [env.body_pos(b)[:2] for b in task.table_blocks()]
+        rows.append((a, executed, detour, np.array(wrong), np.array(table)))
         if env.step(executed).done:
             break
     return expert, rows
@@ -53,23 +56,66 @@ def test_detours_hover_over_a_wrong_block_while_the_recorded_actions_go_to_the_r
         env.close()
 
 
+def test_empty_slot_detours_stop_over_a_slot_without_a_block_and_keep_the_recorded_actions_on_the_plan():
+    env = make_env("sort_blocks", image_size=32)
+    try:
+        for rate, stops in ((0.0, 1), (1.0, 2)):
+            expert, rows = _detour_rows(env, 3, rate, steps=900, empty=1.0)
+            assert env.task.completed == 4 and not env.task.failed
+            starts = [s for tag, s in expert.events if tag == "detour"]
+            assert len(starts) == 4
+            slots = env.task.slots
+            for s in starts:
+                seen = []  # the detour's stops in the order the executed target goes to them
+                for r in rows[s:]:
+                    if r[2] is None:
+                        break
+                    if not seen or not np.array_equal(seen[-1][0], r[2]):
+                        seen.append((r[2], r[3]))
+                assert len(seen) == stops
+                over_empty = 0
+                for target, _ in seen:
+                    seg = [r for r in rows[s:] if r[2] is not None and np.array_equal(r[2], target)]
+                    executed = np.stack([r[1][:2] for r in seg])
+                    recorded = np.stack([r[0][:2] for r in seg])
+                    at_stop = np.linalg.norm(executed - target[:2], axis=1) < 0.005
+                    # the executed target holds at the stop while the recorded one moves on along the plan (which
+                    # may pass near an empty slot on its way to the right block) and ends ≥ 3 cm away
+                    off = np.linalg.norm(recorded - target[:2], axis=1)[at_stop]
+                    assert at_stop.sum() >= 2 and off[-1] > 0.03
+                    wrong, table = seg[0][3], seg[0][4]
+                    over_wrong = len(wrong) and np.abs(wrong - target[:2]).max(axis=1).min() < 0.011
+                    # over a slot (within the 1 cm aim jitter) that no block on the table is within 2 cm of
+                    empty = (np.abs(slots - target[:2]).max(axis=1).min() < 0.011
+                             and np.linalg.norm(table - target[:2], axis=1).min() > 0.02)
+                    assert over_wrong or empty
+                    over_empty += bool(empty)
+                assert over_empty == 1  # one stop per detour over an empty slot, the other (if any) over a wrong block
+    finally:
+        env.close()
+
+
 def test_rate_zero_changes_nothing_and_other_experts_refuse_detours():
     env = make_env("sort_blocks", image_size=32)
     try:
         plain = expert_episode(env, make_expert(env, seed=5), 5)
-        zero = expert_episode(env, make_expert(env, seed=5), 5, detour=0.0)
+        zero = expert_episode(env, make_expert(env, seed=5), 5, detour=0.0, empty_detour=0.0)
         assert np.array_equal(plain["action"], zero["action"]) and zero["info"]["detours"] == 0
         assert zero["info"]["disturbed_frames"] == 0
         some = expert_episode(env, make_expert(env, seed=5), 5, detour=0.5)
         assert some["info"]["success"] and some["info"]["detours"] >= 1 and some["info"]["disturbed_frames"] > 0
         with pytest.raises(ValueError, match="probability per approach"):
             expert_episode(env, make_expert(env, seed=5), 5, detour=1.5)
+        with pytest.raises(ValueError, match="empty_detour=-0.1: expected a probability"):
+            expert_episode(env, make_expert(env, seed=5), 5, empty_detour=-0.1)
     finally:
         env.close()
     env = make_env("push_buttons", image_size=32)
     try:
         with pytest.raises(ValueError, match="only sort_blocks"):
             expert_episode(env, make_expert(env, seed=0), 0, detour=0.2)
+        with pytest.raises(ValueError, match="flag --empty_detour is for sort_blocks"):
+            expert_episode(env, make_expert(env, seed=0), 0, empty_detour=0.2)
     finally:
         env.close()
 
@@ -82,6 +128,9 @@ def test_collect_records_the_detour_rate_and_keeps_it(tmp_path):
     from sage_jax.data.dataset import Dataset
     ds = Dataset.open(out)
     assert ds.manifest["metadata"]["detour"] == 0.5 and ds.load_episode(0).info["detours"] >= 1
+    assert ds.manifest["metadata"]["empty_detour"] == 0.0
     with pytest.raises(ValueError, match="detour=0.5, not 0.0.*--detour"):
         collect("sort_blocks", 2, out, workers=1, image_size=32, log=lambda m: None)
+    with pytest.raises(ValueError, match="empty_detour=0.0, not 0.3.*--empty_detour"):
+        collect("sort_blocks", 2, out, workers=1, image_size=32, detour=0.5, empty_detour=0.3, log=lambda m: None)
     assert len(Dataset.open(out)) == 1

@@ -26,7 +26,7 @@ from sage_jax.sim.rollout import check_detour
 
 MAX_ATTEMPTS = 5
 # collect settings that datasets made before them do not record, with the value those datasets had
-UNRECORDED_SETTINGS = {"perturb": 0.0, "near_miss": 0.0, "detour": 0.0, "placements": 0}
+UNRECORDED_SETTINGS = {"perturb": 0.0, "near_miss": 0.0, "detour": 0.0, "placements": 0, "empty_detour": 0.0}
 _WORKER: dict = {}
 
 
@@ -35,7 +35,8 @@ def episode_seed(seed: int, index: int, attempt: int = 0) -> int:
 
 
 def _init_worker(task: str, variant: str | None, image_size: int, boundary: str, perturb: float = 0.0,
-                 near_miss: float = 0.0, detour: float = 0.0, placements: int = 0) -> None:
+                 near_miss: float = 0.0, detour: float = 0.0, placements: int = 0,
+                 empty_detour: float = 0.0) -> None:
     from sage_jax.sim import make_env
 
     _WORKER["env"] = make_env(task, variant, image_size=image_size)
@@ -45,6 +46,7 @@ def _init_worker(task: str, variant: str | None, image_size: int, boundary: str,
     _WORKER["perturb"] = float(perturb)
     _WORKER["near_miss"] = float(near_miss)
     _WORKER["detour"] = float(detour)
+    _WORKER["empty_detour"] = float(empty_detour)
 
 
 def _run_episode(args: tuple[int, int]) -> dict:
@@ -56,7 +58,8 @@ def _run_episode(args: tuple[int, int]) -> dict:
     for attempt in range(MAX_ATTEMPTS):
         s = episode_seed(seed, index, attempt)
         ep = expert_episode(env, make_expert(env, seed=s, boundary=_WORKER["boundary"]), s,
-                            perturb=_WORKER["perturb"], near_miss=_WORKER["near_miss"], detour=_WORKER["detour"])
+                            perturb=_WORKER["perturb"], near_miss=_WORKER["near_miss"], detour=_WORKER["detour"],
+                            empty_detour=_WORKER["empty_detour"])
         if ep["info"]["success"]:
             break
     ep["info"].update(index=int(index), attempt=attempt)
@@ -70,12 +73,12 @@ def _format_eta(seconds: float) -> str:
 
 def _open_or_create(out: Path, task: str, variant, image_size: int, boundary: str, seed: int, env_spec,
                     task_version: int = 1, perturb: float = 0.0, near_miss: float = 0.0,
-                    detour: float = 0.0, placements: int = 0) -> Dataset:
+                    detour: float = 0.0, placements: int = 0, empty_detour: float = 0.0) -> Dataset:
     # flag settings a dataset must share with this call; the task version is checked apart, since a dataset
     # that records none is version 1
     settings = {"variant": variant, "boundary": boundary, "seed": int(seed), "image_size": int(image_size),
                 "perturb": float(perturb), "near_miss": float(near_miss), "detour": float(detour),
-                "placements": int(placements)}
+                "placements": int(placements), "empty_detour": float(empty_detour)}
     wanted = {**settings, "task_version": int(task_version)}
     if (out / "manifest.json").exists():
         ds = Dataset.open(out)
@@ -103,7 +106,8 @@ def _open_or_create(out: Path, task: str, variant, image_size: int, boundary: st
 
 def collect(task: str, episodes: int, out, workers: int = 2, image_size: int = 96,
             boundary: str = "post_placement", seed: int = 0, perturb: float = 0.0, near_miss: float = 0.0,
-            detour: float = 0.0, placements: int = 0, log: Callable[[str], None] | None = None) -> dict:
+            detour: float = 0.0, placements: int = 0, empty_detour: float = 0.0,
+            log: Callable[[str], None] | None = None) -> dict:
     """Collect (or continue collecting) ``episodes`` expert episodes of ``task[:variant]`` into ``out``.
 
     perturb: scale in metres of the disturbances of the executed TCP targets (`sage_jax.sim.perturb`);
@@ -112,6 +116,8 @@ def collect(task: str, episodes: int, out, workers: int = 2, image_size: int = 9
     retried (`sage_jax.sim.perturb.NearMiss`); the recorded actions stay the expert's. 0 = none.
     detour: probability per approach that the expert first hovers over a block of another colour, the
     recorded actions heading for the right block (`sage_jax.sim.experts.sort_blocks`; sort_blocks only).
+    empty_detour: probability per approach that the detour also stops over an empty rack slot (alone when
+    the approach has no wrong-colour detour; sort_blocks only). 0 = none.
     placements: endless variants (`sage_jax.sim.registry.ENDLESS_VARIANTS`): end each episode after this
     many placements, so that the demonstrations show the stage wrapping from the last stage to the first;
     0 = the protocol's goal (50).
@@ -130,6 +136,7 @@ def collect(task: str, episodes: int, out, workers: int = 2, image_size: int = 9
     if not 0 <= near_miss <= 1:
         raise ValueError(f"near_miss={near_miss}: expected a probability per attempt in [0, 1] (0 = none)")
     check_detour(detour, expert, name)
+    check_detour(empty_detour, expert, name, "empty_detour")
     if placements:
         for_endless = f"flag --placements is for {' and '.join(endless_names())}"
         if not hasattr(probe.task, "set_goal"):
@@ -139,7 +146,7 @@ def collect(task: str, episodes: int, out, workers: int = 2, image_size: int = 9
         except ValueError as e:
             raise ValueError(f"{e} ({for_endless})") from None
     ds = _open_or_create(out, name, variant, image_size, boundary, seed, probe.spec, probe.task.version,
-                         perturb, near_miss, detour, placements)
+                         perturb, near_miss, detour, placements, empty_detour)
     probe.close()
     start = len(ds)
     todo = [(seed, i) for i in range(start, int(episodes))]
@@ -165,14 +172,15 @@ def collect(task: str, episodes: int, out, workers: int = 2, image_size: int = 9
             f"ETA {_format_eta(eta)}" + (f", {failures} expert failure(s)" if failures else ""))
 
     if workers <= 1:
-        _init_worker(name, variant, image_size, boundary, perturb, near_miss, detour, placements)
+        _init_worker(name, variant, image_size, boundary, perturb, near_miss, detour, placements, empty_detour)
         for n, args in enumerate(todo, 1):
             write(n, _run_episode(args))
         _WORKER.clear()
     else:
         ctx = mp.get_context("spawn")
         with ctx.Pool(int(workers), initializer=_init_worker,
-                      initargs=(name, variant, image_size, boundary, perturb, near_miss, detour, placements)) as pool:
+                      initargs=(name, variant, image_size, boundary, perturb, near_miss, detour, placements,
+                                empty_detour)) as pool:
             for n, ep in enumerate(pool.imap(_run_episode, todo), 1):
                 write(n, ep)
     seconds = time.time() - t0

@@ -7,17 +7,19 @@ import numpy as np
 from sage_jax.sim.perturb import ActionPerturbation, NearMiss
 
 
-def check_detour(detour: float, expert, task: str) -> None:
-    """ValueError unless ``detour`` is a probability and ``expert`` makes detours (or ``detour`` is 0)."""
+def check_detour(detour: float, expert, task: str, name: str = "detour") -> None:
+    """ValueError unless ``detour`` (flag ``--name``) is a probability and ``expert`` makes detours (or it is
+    0)."""
     if not 0 <= detour <= 1:
-        raise ValueError(f"detour={detour}: expected a probability per approach in [0, 1] (0 = none)")
+        raise ValueError(f"{name}={detour}: expected a probability per approach in [0, 1] (0 = none)")
     if detour and not expert.supports_detour:
-        raise ValueError(f"detour={detour}: the {task} expert makes no detours (only sort_blocks does; "
-                         f"flag --detour is for sort_blocks)")
+        raise ValueError(f"{name}={detour}: the {task} expert makes no detours (only sort_blocks does; "
+                         f"flag --{name} is for sort_blocks)")
 
 
 def expert_episode(env, expert, seed: int, max_steps: int | None = None, scene_seed: int | None = None,
-                   perturb: float = 0.0, near_miss: float = 0.0, detour: float = 0.0) -> dict:
+                   perturb: float = 0.0, near_miss: float = 0.0, detour: float = 0.0,
+                   empty_detour: float = 0.0) -> dict:
     """Frames, proprio, actions and per-frame stage labels of one expert episode.
 
     Frame t holds the observation at time t, the action the expert took from it, and the
@@ -30,9 +32,13 @@ def expert_episode(env, expert, seed: int, max_steps: int | None = None, scene_s
     steps of each missed attempt and its rise (`NearMiss.off_target`), 1 elsewhere. 0 = none.
     detour: probability per approach that the expert first hovers over a block of another colour, the
     recorded actions heading for the right one (`experts.sort_blocks`; sort_blocks only). 0 = none.
+    empty_detour: probability per approach that the detour also stops over an empty rack slot (alone when
+    the approach has no wrong-colour detour; `experts.sort_blocks`; sort_blocks only). 0 = none.
     """
     check_detour(detour, expert, env.spec.task)
+    check_detour(empty_detour, expert, env.spec.task, "empty_detour")
     expert.detour = float(detour)
+    expert.empty_detour = float(empty_detour)
     obs = env.reset(seed=seed if scene_seed is None else scene_seed)
     max_steps = max_steps or env.task.max_steps
     disturb = ActionPerturbation(perturb, seed)
@@ -67,6 +73,6 @@ def expert_episode(env, expert, seed: int, max_steps: int | None = None, scene_s
                  "variant": env.task.variant, "boundary": expert.boundary,
                  "failure_reason": env.task.failure_reason, "perturb": float(perturb),
                  "disturbed_frames": int(disturbed), "near_miss": float(near_miss),
-                 "near_misses": int(miss.misses), "detour": float(detour),
+                 "near_misses": int(miss.misses), "detour": float(detour), "empty_detour": float(empty_detour),
                  "detours": sum(tag == "detour" for tag, _ in expert.events)},
     }

@@ -35,9 +35,10 @@ class Waypoint:
     tag: str = ""  # e.g. "grasp" (the close command), logged in expert.events
     carries: bool = False  # the segment moves a held object: if nothing is held at its start, plan anew
     # a detour (`SortBlocksExpert`'s wrong-colour approach): from the segment's start the executed TCP target
-    # goes to ``detour`` instead, waits there ``detour_hold`` steps and comes back to the plan, at the
-    # segment's speed, while the recorded actions follow the plan (DART's labelling: the dataset holds the
-    # way back, not the detour). The segment's pause must cover the detour's extra time (`detour_steps`).
+    # goes to each stop of ``detour`` (xyz [3] or stops [k, 3]) in turn, waits ``detour_hold`` steps at each
+    # and comes back to the plan, at the segment's speed, while the recorded actions follow the plan (DART's
+    # labelling: the dataset holds the way back, not the detour). The segment's pause must cover the detour's
+    # extra time (`detour_steps`).
     detour: np.ndarray | None = None
     detour_hold: int = 0
 
@@ -48,6 +49,7 @@ class WaypointExpert:
     boundaries = ("post_placement",)
     supports_detour = False  # whether ``plan`` makes detours
     detour = 0.0  # probability of a detour per approach, where supported (set before the episode)
+    empty_detour = 0.0  # probability per approach of a detour stop over an empty place, where supported
 
     def __init__(self, env, seed: int = 0, boundary: str = "post_placement"):
         if boundary not in self.boundaries:
@@ -106,10 +108,13 @@ class WaypointExpert:
 
     def detour_steps(self, start, pos, detour, hold: int, speed: float) -> int:
         """Extra pause for a segment from ``start`` to ``pos`` at ``speed`` (as `go` scaled it) whose executed
-        target detours to ``detour`` for ``hold`` steps: the plan waits at ``pos`` until the arm is back."""
+        target detours to each stop of ``detour`` ([3] or [k, 3]) for ``hold`` steps: the plan waits at ``pos``
+        until the arm is back."""
         v = speed / self.env.fps
-        out = np.linalg.norm(detour - start) + np.linalg.norm(pos - detour) - np.linalg.norm(pos - start)
-        return int(np.ceil(out / v)) + hold + 2
+        path = np.vstack([start, np.reshape(detour, (-1, 3)), pos])
+        out = np.linalg.norm(np.diff(path, axis=0), axis=1).sum() - np.linalg.norm(pos - start)
+        k = len(path) - 2
+        return int(np.ceil(out / v)) + k * (hold + 2)
 
     def plan(self) -> None:
         raise NotImplementedError
@@ -134,8 +139,9 @@ class WaypointExpert:
                 self.width = wp.width
                 self._pause_left = -1
                 if wp.detour is not None:
-                    self._detour = {"at": self.cmd.copy(), "to": wp.detour, "hold": wp.detour_hold,
-                                    "speed": wp.speed}
+                    stops = list(np.reshape(wp.detour, (-1, 3)))
+                    self._detour = {"at": self.cmd.copy(), "to": stops[0], "next": stops[1:],
+                                    "hold": wp.detour_hold, "each": wp.detour_hold, "speed": wp.speed}
             d = wp.pos - self.cmd
             dist = float(np.linalg.norm(d))
             step = wp.speed * dt
@@ -158,7 +164,8 @@ class WaypointExpert:
         return np.concatenate([pos, rv, [self.width]]).astype(np.float32)
 
     def _detour_step(self, dt: float) -> np.ndarray:
-        """Advance the detour's executed target one step (out, hold, back to the plan); its offset."""
+        """Advance the detour's executed target one step (out to each stop, hold, back to the plan); its
+        offset."""
         d = self._detour
         if d is None:
             return np.zeros(3)
@@ -167,8 +174,10 @@ class WaypointExpert:
         n, step = float(np.linalg.norm(to)), d["speed"] * dt
         d["at"] = goal.copy() if n <= step else d["at"] + to * (step / n)
         if n <= step:
-            if d["hold"] >= 0:
+            if d["hold"] > 0 or (d["hold"] == 0 and not d["next"]):
                 d["hold"] -= 1  # -1: on the way back
+            elif d["hold"] == 0:  # on to the next stop
+                d["to"], d["next"], d["hold"] = d["next"][0], d["next"][1:], d["each"]
             else:
                 self._detour = None
                 return np.zeros(3)

@@ -15,6 +15,12 @@ A policy that has only seen the expert hover over blocks of the right colour gra
 finds itself above (RESULTS.md, the rack reading: 16 of 20 trials grasped a block of the wrong colour);
 these frames show it the way from a wrong block to a right one. Detours draw from their own random
 stream, so rate 0 gives the same episodes as an expert without them.
+
+Empty-slot detours (``empty_detour`` > 0, `sage_jax.collect --empty_detour`; the rack layouts): on an
+approach, with that probability and its own random stream, the detour also stops over a rack slot that holds
+no block (one emptied earlier in the episode, or never filled), before or after the wrong block, or alone
+when that approach has no wrong-colour detour. Trained without them, the policy's time-outs hovered over the
+slot it had emptied last (RESULTS.md, 2026-12-23 fourth sitting): no demonstration showed the arm there.
 """
 
 from __future__ import annotations
@@ -32,6 +38,7 @@ class SortBlocksExpert(WaypointExpert):
     def reset(self) -> None:
         super().reset()
         self.detour_rng = np.random.default_rng([self.seed, self.env.seed or 0, 0xDE7])
+        self.empty_rng = np.random.default_rng([self.seed, self.env.seed or 0, 0xE57])
 
     def plan(self) -> None:
         task = self.env.task
@@ -65,11 +72,20 @@ class SortBlocksExpert(WaypointExpert):
         approach = np.r_[p[:2] + self.jitter(0.015), hover]
         self.go(approach, OPEN, 0.16, yaw=yaw, pause=self.maybe_pause())
         wrong = [o for o in task.table_blocks() if task.colour(o) != task.expected_colour]
+        wp = self.queue[-1]
+        stops = []
         if self.detour and wrong and self.detour_rng.random() < self.detour:
             w = wrong[int(self.detour_rng.integers(len(wrong)))]
-            wp = self.queue[-1]
-            wp.detour = np.r_[self.env.body_pos(w)[:2] + self.detour_rng.uniform(-0.01, 0.01, 2), hover]
+            stops.append(np.r_[self.env.body_pos(w)[:2] + self.detour_rng.uniform(-0.01, 0.01, 2), hover])
             wp.detour_hold = int(self.detour_rng.integers(2, 6))
+        empty = self.empty_slots()
+        if self.empty_detour and len(empty) and self.empty_rng.random() < self.empty_detour:
+            slot = empty[int(self.empty_rng.integers(len(empty)))]
+            stop = np.r_[slot + self.empty_rng.uniform(-0.01, 0.01, 2), hover]
+            stops.insert(int(self.empty_rng.integers(len(stops) + 1)), stop)
+            wp.detour_hold = wp.detour_hold or int(self.empty_rng.integers(2, 6))
+        if stops:
+            wp.detour = np.stack(stops)
             start = self.queue[-2].pos if len(self.queue) > 1 else self.cmd
             wp.pause += self.detour_steps(start, approach, wp.detour, wp.detour_hold, wp.speed)
             wp.tag = "detour"
@@ -78,6 +94,15 @@ class SortBlocksExpert(WaypointExpert):
         self.go(self.queue[-1].pos, CLOSED, 0.05, pause=int(self.rng.integers(3, 6)), tag="grasp")
         self.go(np.r_[xy, hover + 0.02], CLOSED, 0.1)
         self._to_bin()
+
+    def empty_slots(self) -> np.ndarray:
+        """The rack's slot centres [n, 2] with no block on the table within 3 cm (none off the rack layouts)."""
+        task = self.env.task
+        if task.layout != "rack":
+            return np.zeros((0, 2))
+        blocks = [self.env.body_pos(b)[:2] for b in task.table_blocks()]
+        free = [s for s in task.slots if all(np.linalg.norm(s - b) >= 0.03 for b in blocks)]
+        return np.reshape(free, (-1, 2))
 
     def _to_bin(self) -> None:
         task = self.env.task
