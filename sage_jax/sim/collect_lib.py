@@ -171,16 +171,15 @@ def collect(task: str, episodes: int, out, workers: int = 2, image_size: int = 9
         log(f"collect {task}: {start + n}/{episodes} episodes, {frames} frames, {rate:.0f} frames/s, "
             f"ETA {_format_eta(eta)}" + (f", {failures} expert failure(s)" if failures else ""))
 
+    worker_args = (name, variant, image_size, boundary, perturb, near_miss, detour, placements, empty_detour)
     if workers <= 1:
-        _init_worker(name, variant, image_size, boundary, perturb, near_miss, detour, placements, empty_detour)
+        _init_worker(*worker_args)
         for n, args in enumerate(todo, 1):
             write(n, _run_episode(args))
         _WORKER.clear()
     else:
         ctx = mp.get_context("spawn")
-        with ctx.Pool(int(workers), initializer=_init_worker,
-                      initargs=(name, variant, image_size, boundary, perturb, near_miss, detour, placements,
-                                empty_detour)) as pool:
+        with ctx.Pool(int(workers), initializer=_init_worker, initargs=worker_args) as pool:
             for n, ep in enumerate(pool.imap(_run_episode, todo), 1):
                 write(n, ep)
     seconds = time.time() - t0

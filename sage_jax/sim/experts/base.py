@@ -174,10 +174,10 @@ class WaypointExpert:
         n, step = float(np.linalg.norm(to)), d["speed"] * dt
         d["at"] = goal.copy() if n <= step else d["at"] + to * (step / n)
         if n <= step:
-            if d["hold"] > 0 or (d["hold"] == 0 and not d["next"]):
-                d["hold"] -= 1  # -1: on the way back
-            elif d["hold"] == 0:  # on to the next stop
+            if d["hold"] == 0 and d["next"]:  # on to the next stop
                 d["to"], d["next"], d["hold"] = d["next"][0], d["next"][1:], d["each"]
+            elif d["hold"] >= 0:
+                d["hold"] -= 1  # -1: on the way back
             else:
                 self._detour = None
                 return np.zeros(3)

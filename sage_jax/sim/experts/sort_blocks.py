@@ -78,8 +78,8 @@ class SortBlocksExpert(WaypointExpert):
             w = wrong[int(self.detour_rng.integers(len(wrong)))]
             stops.append(np.r_[self.env.body_pos(w)[:2] + self.detour_rng.uniform(-0.01, 0.01, 2), hover])
             wp.detour_hold = int(self.detour_rng.integers(2, 6))
-        empty = self.empty_slots()
-        if self.empty_detour and len(empty) and self.empty_rng.random() < self.empty_detour:
+        empty = self.empty_slots() if self.empty_detour else []
+        if empty and self.empty_rng.random() < self.empty_detour:
             slot = empty[int(self.empty_rng.integers(len(empty)))]
             stop = np.r_[slot + self.empty_rng.uniform(-0.01, 0.01, 2), hover]
             stops.insert(int(self.empty_rng.integers(len(stops) + 1)), stop)
@@ -95,14 +95,12 @@ class SortBlocksExpert(WaypointExpert):
         self.go(np.r_[xy, hover + 0.02], CLOSED, 0.1)
         self._to_bin()
 
-    def empty_slots(self) -> np.ndarray:
-        """The rack's slot centres [n, 2] with no block on the table within 3 cm (none off the rack layouts)."""
+    def empty_slots(self) -> list[np.ndarray]:
+        """The rack's slot centres (xy) with no block on the table within 3 cm (none off the rack layouts)."""
         task = self.env.task
         if task.layout != "rack":
-            return np.zeros((0, 2))
-        blocks = [self.env.body_pos(b)[:2] for b in task.table_blocks()]
-        free = [s for s in task.slots if all(np.linalg.norm(s - b) >= 0.03 for b in blocks)]
-        return np.reshape(free, (-1, 2))
+            return []
+        return task.free_slots([(self.env.body_pos(b)[:2], 0.03) for b in task.table_blocks()])
 
     def _to_bin(self) -> None:
         task = self.env.task

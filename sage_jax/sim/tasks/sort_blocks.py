@@ -238,6 +238,10 @@ class SortBlocks(Task):
             self.on_table.add(b)
             self.log("drop", b)
 
+    def free_slots(self, avoid) -> list[np.ndarray]:
+        """The rack's slot centres (xy, in slot order) at least r from each centre c of ``avoid`` [(c, r)]."""
+        return [s for s in self.slots if all(np.linalg.norm(s - c) >= r for c, r in avoid)]
+
     def _restock(self) -> None:
         tcp = self.env.tcp_matrix()[:3, 3]
         for colour in ("red", "blue"):
@@ -247,7 +251,7 @@ class SortBlocks(Task):
                 b = spare.pop(0)
                 avoid = [(self.env.body_pos(o)[:2], 0.075) for o in self.on_table] + [(tcp[:2], 0.1)]
                 if self.layout == "rack":
-                    free = [s for s in self.slots if all(np.linalg.norm(s - c) >= r for c, r in avoid)]
+                    free = self.free_slots(avoid)
                     if not free:  # every free slot is under the gripper: restock at the next placement
                         return
                     xy = free[int(self.rng.integers(len(free)))] + self.rng.uniform(-SLOT_JITTER, SLOT_JITTER, 2)
