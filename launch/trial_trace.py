@@ -5,7 +5,8 @@ lowest and the final TCP position, on push_buttons the closest approach to the f
 (the nearest block's offset from the jaws, the yaw between them, and whether it held). A diagnosis
 for a checkpoint whose success table says only "0/3 stages".
 
-    python launch/trial_trace.py --checkpoint runs/pb_sage --seeds 0:6 [--task sort_blocks] [--step N] --out trace.json
+    python launch/trial_trace.py --checkpoint runs/pb_sage --seeds 0:6 [--task sort_blocks] [--step N] \
+        [--guidance_scale W] [--guidance_min_noise 0.15] --out trace.json
 
 --seeds are scene seeds, START:STOP or a comma-separated list; `sage_jax.evaluate`'s trial i uses scene
 seed evaluation_seed(--seed, i) (listed per trial in its results.json). A trial's sampling noise is keyed
@@ -26,6 +27,8 @@ flags.DEFINE_string("task", "push_buttons", "task[:variant], e.g. push_buttons o
 flags.DEFINE_string("seeds", "0:6", "Trial scene seeds: START:STOP, or a comma-separated list.")
 flags.DEFINE_string("out", "trial_trace.json", "Output JSON.")
 flags.DEFINE_float("guidance_scale", None, "Classifier-free guidance w (default: the checkpoint's).")
+flags.DEFINE_float("guidance_min_noise", None, "Guide only the denoising steps at timesteps >= this share of the "
+                   "chain, as sage_jax.evaluate's flag (default: the checkpoint's).")
 flags.DEFINE_integer("steps_per_chunk", 0, "Sample a chunk every this many steps, as sage_jax.evaluate's flag "
                      "(0: the checkpoint's n_action_steps).")
 
@@ -44,7 +47,8 @@ def main(argv):
             seeds = [int(x) for x in FLAGS.seeds.split(",")]
     except ValueError:
         raise app.UsageError(f"--seeds={FLAGS.seeds!r}: expected START:STOP or a comma-separated list of integers")
-    policy = Policy.load(FLAGS.checkpoint, step=FLAGS.step, guidance_scale=FLAGS.guidance_scale)
+    policy = Policy.load(FLAGS.checkpoint, step=FLAGS.step, guidance_scale=FLAGS.guidance_scale,
+                         guidance_min_noise=FLAGS.guidance_min_noise)
     env = make_env(FLAGS.task, image_size=int(next(iter(policy.spec.cameras.values()))[0]))
     rows = []
     try:
@@ -55,7 +59,8 @@ def main(argv):
         env.close()
     with open(FLAGS.out, "w") as f:
         json.dump({"checkpoint": FLAGS.checkpoint, "step": policy.checkpoint_step, "task": FLAGS.task,
-                   "guidance_scale": policy.sampling.guidance_scale, "steps_per_chunk": FLAGS.steps_per_chunk,
+                   "guidance_scale": policy.sampling.guidance_scale,
+                   "guidance_min_noise": policy.sampling.guidance_min_noise, "steps_per_chunk": FLAGS.steps_per_chunk,
                    "trials": rows}, f, indent=1)
     print(f"wrote {FLAGS.out}")
 
