@@ -13,7 +13,14 @@ esac
 bash launch/setup.sh || exit 1
 export JAX_PLATFORMS=cpu MUJOCO_GL=egl PYOPENGL_PLATFORM=egl
 PYTEST=(.venv/bin/python -m pytest -q -m "not manual and not long" -p no:cacheprovider)
-if [ $# -gt 0 ]; then exec "${PYTEST[@]}" "$@"; fi
+# With args, programs compile at XLA's default level, as the real-time tests do in the full run below, unless
+# SAGE_TEST_XLA_OPT names one (e.g. SAGE_TEST_XLA_OPT=0 bash launch/test.sh tests/test_train.py).
+if [ $# -gt 0 ]; then
+  if [ -n "${SAGE_TEST_XLA_OPT:-}" ] && [ "$SAGE_TEST_XLA_OPT" != default ]; then
+    export XLA_FLAGS="${XLA_FLAGS:-} --xla_backend_optimization_level=$SAGE_TEST_XLA_OPT"
+  fi
+  exec "${PYTEST[@]}" "$@"
+fi
 realtime=(tests/test_emulator.py tests/test_emulator_units.py tests/test_runtime_*.py)
 ignore=()
 for f in "${realtime[@]}"; do ignore+=(--ignore "$f"); done

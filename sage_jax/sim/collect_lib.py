@@ -11,6 +11,7 @@ An episode whose expert fails is retried with the next attempt's seed.
 
 from __future__ import annotations
 
+import dataclasses
 import multiprocessing as mp
 import sys
 import time
@@ -25,28 +26,49 @@ from sage_jax.sim.registry import endless_names, parse_task
 from sage_jax.sim.rollout import check_detour
 
 MAX_ATTEMPTS = 5
-# collect settings that datasets made before them do not record, with the value those datasets had
-UNRECORDED_SETTINGS = {"perturb": 0.0, "near_miss": 0.0, "detour": 0.0, "placements": 0, "empty_detour": 0.0}
 _WORKER: dict = {}
+
+
+@dataclasses.dataclass(frozen=True)
+class DemoSettings:
+    """How the expert's demonstrations vary (`collect`'s arguments of the same names). A dataset records
+    them in its metadata, and a continued collection must match them. The defaults are the values of the
+    datasets made before each setting existed, which do not record it (`UNRECORDED_SETTINGS`)."""
+
+    perturb: float = 0.0
+    near_miss: float = 0.0
+    detour: float = 0.0
+    empty_detour: float = 0.0
+    placements: int = 0
+
+    def __post_init__(self):
+        # plain Python numbers, as the manifest's JSON records them and a continued collection compares them
+        for f in dataclasses.fields(self):
+            cast = int if f.type == "int" else float
+            object.__setattr__(self, f.name, cast(getattr(self, f.name)))
+
+    def episode_kwargs(self) -> dict:
+        """The keyword arguments of `sage_jax.sim.rollout.expert_episode` (all but placements, a goal of the task)."""
+        return {"perturb": self.perturb, "near_miss": self.near_miss, "detour": self.detour,
+                "empty_detour": self.empty_detour}
+
+
+# collect settings that datasets made before them do not record, with the value those datasets had
+UNRECORDED_SETTINGS = dataclasses.asdict(DemoSettings())
 
 
 def episode_seed(seed: int, index: int, attempt: int = 0) -> int:
     return int(np.random.SeedSequence([int(seed), int(index), int(attempt)]).generate_state(1)[0] & 0x7FFFFFFF)
 
 
-def _init_worker(task: str, variant: str | None, image_size: int, boundary: str, perturb: float = 0.0,
-                 near_miss: float = 0.0, detour: float = 0.0, placements: int = 0,
-                 empty_detour: float = 0.0) -> None:
+def _init_worker(task: str, variant: str | None, image_size: int, boundary: str, demo: DemoSettings) -> None:
     from sage_jax.sim import make_env
 
     _WORKER["env"] = make_env(task, variant, image_size=image_size)
-    if placements:
-        _WORKER["env"].task.set_goal(placements)
+    if demo.placements:
+        _WORKER["env"].task.set_goal(demo.placements)
     _WORKER["boundary"] = boundary
-    _WORKER["perturb"] = float(perturb)
-    _WORKER["near_miss"] = float(near_miss)
-    _WORKER["detour"] = float(detour)
-    _WORKER["empty_detour"] = float(empty_detour)
+    _WORKER["demo"] = demo
 
 
 def _run_episode(args: tuple[int, int]) -> dict:
@@ -58,8 +80,7 @@ def _run_episode(args: tuple[int, int]) -> dict:
     for attempt in range(MAX_ATTEMPTS):
         s = episode_seed(seed, index, attempt)
         ep = expert_episode(env, make_expert(env, seed=s, boundary=_WORKER["boundary"]), s,
-                            perturb=_WORKER["perturb"], near_miss=_WORKER["near_miss"], detour=_WORKER["detour"],
-                            empty_detour=_WORKER["empty_detour"])
+                            **_WORKER["demo"].episode_kwargs())
         if ep["info"]["success"]:
             break
     ep["info"].update(index=int(index), attempt=attempt)
@@ -72,13 +93,11 @@ def _format_eta(seconds: float) -> str:
 
 
 def _open_or_create(out: Path, task: str, variant, image_size: int, boundary: str, seed: int, env_spec,
-                    task_version: int = 1, perturb: float = 0.0, near_miss: float = 0.0,
-                    detour: float = 0.0, placements: int = 0, empty_detour: float = 0.0) -> Dataset:
+                    task_version: int, demo: DemoSettings) -> Dataset:
     # flag settings a dataset must share with this call; the task version is checked apart, since a dataset
     # that records none is version 1
     settings = {"variant": variant, "boundary": boundary, "seed": int(seed), "image_size": int(image_size),
-                "perturb": float(perturb), "near_miss": float(near_miss), "detour": float(detour),
-                "placements": int(placements), "empty_detour": float(empty_detour)}
+                **dataclasses.asdict(demo)}
     wanted = {**settings, "task_version": int(task_version)}
     if (out / "manifest.json").exists():
         ds = Dataset.open(out)
@@ -145,8 +164,9 @@ def collect(task: str, episodes: int, out, workers: int = 2, image_size: int = 9
             probe.task.set_goal(placements)
         except ValueError as e:
             raise ValueError(f"{e} ({for_endless})") from None
-    ds = _open_or_create(out, name, variant, image_size, boundary, seed, probe.spec, probe.task.version,
-                         perturb, near_miss, detour, placements, empty_detour)
+    demo = DemoSettings(perturb=perturb, near_miss=near_miss, detour=detour, empty_detour=empty_detour,
+                        placements=placements)
+    ds = _open_or_create(out, name, variant, image_size, boundary, seed, probe.spec, probe.task.version, demo)
     probe.close()
     start = len(ds)
     todo = [(seed, i) for i in range(start, int(episodes))]
@@ -171,7 +191,7 @@ def collect(task: str, episodes: int, out, workers: int = 2, image_size: int = 9
         log(f"collect {task}: {start + n}/{episodes} episodes, {frames} frames, {rate:.0f} frames/s, "
             f"ETA {_format_eta(eta)}" + (f", {failures} expert failure(s)" if failures else ""))
 
-    worker_args = (name, variant, image_size, boundary, perturb, near_miss, detour, placements, empty_detour)
+    worker_args = (name, variant, image_size, boundary, demo)
     if workers <= 1:
         _init_worker(*worker_args)
         for n, args in enumerate(todo, 1):
