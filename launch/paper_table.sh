@@ -54,6 +54,10 @@ TRAIN_STEPS=${TRAIN_STEPS-sort_blocks=9000 wipe_dish=9000}
 TRAIN_FLAGS=${TRAIN_FLAGS-}
 # which models to train and evaluate on each task (sage: SAGE; dp: the Diffusion Policy baseline)
 METHODS=${METHODS:-"sage dp"}
+# the file the tables are written to. An experiment into its own OUT can write them beside its results
+# (RESULTS=$OUT/RESULTS.md) and leave the project's RESULTS.md as it is; the tables and readings it has no
+# results for are taken from that file if it exists, else from RESULTS.md.
+RESULTS=${RESULTS:-RESULTS.md}
 mkdir -p "$OUT"
 say() { echo "[paper_table $(date +%H:%M:%S)] $*"; }
 # evaluate LABEL DEST ARGS...: sage_jax.evaluate ARGS --out DEST, unless DEST already holds results
@@ -109,7 +113,9 @@ print($PLACEMENTS if is_endless(*parse_task(sys.argv[1])) else 0)" "$source_task
 done
 # the tables are regenerated; the readings below RESULTS.md's notes mark are kept, and so are the tables,
 # datasets and runs whose results OUT does not hold (e.g. after TASKS=sort_blocks into a new OUT)
-$PY launch/paper_table.py "$OUT" --keep_notes RESULTS.md > RESULTS.md.new
-mv RESULTS.md.new RESULTS.md
-say "wrote RESULTS.md"
-cat RESULTS.md
+previous=$RESULTS
+[ -f "$previous" ] || previous=RESULTS.md
+$PY launch/paper_table.py "$OUT" --keep_notes "$previous" > "$RESULTS.new"
+mv "$RESULTS.new" "$RESULTS"
+say "wrote $RESULTS"
+cat "$RESULTS"
