@@ -95,3 +95,28 @@ def test_a_rerun_of_one_task_keeps_the_other_tasks_tables(tmp_path):
 def paper_table_text(out, keep):
     args = [sys.executable, str(ROOT / "launch" / "paper_table.py"), str(out)] + (["--keep_notes", str(keep)] if keep else [])
     return subprocess.run(args, capture_output=True, text=True, check=True).stdout
+
+
+def test_paper_table_sh_writes_the_tables_where_RESULTS_says(tmp_path):
+    # an experiment into its own OUT (here with no tasks to run) writes its tables to RESULTS and leaves the
+    # project's RESULTS.md as it was, taking the tables and readings it holds no results for from it
+    import os
+
+    project = (ROOT / "RESULTS.md").read_bytes()
+    target = tmp_path / "exp" / "RESULTS.md"
+    env = {**os.environ, "TASKS": " ", "RESULTS": str(target)}
+    run = lambda: subprocess.run(["bash", str(ROOT / "launch" / "paper_table.sh"), str(tmp_path / "exp")],  # noqa: E731
+                                 env=env, capture_output=True, text=True)
+    try:
+        p = run()
+        assert p.returncode == 0, p.stderr[-2000:]
+        assert (ROOT / "RESULTS.md").read_bytes() == project
+        text = target.read_text()
+        assert f"wrote {target}" in p.stdout and paper_table.NOTES_MARK in text
+        assert "Kept from the previous RESULTS.md" in text and not (tmp_path / "exp" / "RESULTS.md.new").exists()
+        # a rerun keeps what the experiment's own file says
+        target.write_text(text.replace(paper_table.NOTES_MARK, paper_table.NOTES_MARK + "\n\nexperiment's own note"))
+        assert run().returncode == 0
+        assert "experiment's own note" in target.read_text() and (ROOT / "RESULTS.md").read_bytes() == project
+    finally:  # a regression must not leave the project's file rewritten
+        (ROOT / "RESULTS.md").write_bytes(project)
