@@ -13,14 +13,11 @@ esac
 bash launch/setup.sh || exit 1
 export JAX_PLATFORMS=cpu MUJOCO_GL=egl PYOPENGL_PLATFORM=egl
 PYTEST=(.venv/bin/python -m pytest -q -m "not manual and not long" -p no:cacheprovider)
+# xla_flags_at LEVEL: XLA_FLAGS with the backend optimisation level LEVEL (0-3), or as they are for 'default'
+xla_flags_at() { if [ "$1" = default ]; then echo "${XLA_FLAGS:-}"; else echo "${XLA_FLAGS:-} --xla_backend_optimization_level=$1"; fi; }
 # With args, programs compile at XLA's default level, as the real-time tests do in the full run below, unless
 # SAGE_TEST_XLA_OPT names one (e.g. SAGE_TEST_XLA_OPT=0 bash launch/test.sh tests/test_train.py).
-if [ $# -gt 0 ]; then
-  if [ -n "${SAGE_TEST_XLA_OPT:-}" ] && [ "$SAGE_TEST_XLA_OPT" != default ]; then
-    export XLA_FLAGS="${XLA_FLAGS:-} --xla_backend_optimization_level=$SAGE_TEST_XLA_OPT"
-  fi
-  exec "${PYTEST[@]}" "$@"
-fi
+if [ $# -gt 0 ]; then XLA_FLAGS=$(xla_flags_at "${SAGE_TEST_XLA_OPT:-default}") exec "${PYTEST[@]}" "$@"; fi
 realtime=(tests/test_emulator.py tests/test_emulator_units.py tests/test_runtime_*.py)
 ignore=()
 for f in "${realtime[@]}"; do ignore+=(--ignore "$f"); done
@@ -38,8 +35,6 @@ for f in "${realtime[@]}"; do ignore+=(--ignore "$f"); done
 workers=${SAGE_TEST_WORKERS:-2}
 xdist=()
 [ "$workers" -gt 0 ] && xdist=(-n "$workers" --dist loadgroup)
-xla_flags=${XLA_FLAGS:-}
-[ "${SAGE_TEST_XLA_OPT:-0}" != default ] && xla_flags="$xla_flags --xla_backend_optimization_level=${SAGE_TEST_XLA_OPT:-0}"
-XLA_FLAGS="$xla_flags" "${PYTEST[@]}" "${xdist[@]}" --durations=25 tests "${ignore[@]}"; rest=$?
+XLA_FLAGS=$(xla_flags_at "${SAGE_TEST_XLA_OPT:-0}") "${PYTEST[@]}" "${xdist[@]}" --durations=25 tests "${ignore[@]}"; rest=$?
 echo "runtime/emulator tests: exit $rt; other tests: exit $rest"
 [ $rt -eq 0 ] && [ $rest -eq 0 ]

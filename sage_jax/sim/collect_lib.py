@@ -48,9 +48,9 @@ class DemoSettings:
             object.__setattr__(self, f.name, cast(getattr(self, f.name)))
 
     def episode_kwargs(self) -> dict:
-        """The keyword arguments of `sage_jax.sim.rollout.expert_episode` (all but placements, a goal of the task)."""
-        return {"perturb": self.perturb, "near_miss": self.near_miss, "detour": self.detour,
-                "empty_detour": self.empty_detour}
+        """The keyword arguments of `sage_jax.sim.rollout.expert_episode`: every setting but placements, a goal
+        of the task (`_init_worker`)."""
+        return {k: v for k, v in dataclasses.asdict(self).items() if k != "placements"}
 
 
 # collect settings that datasets made before them do not record, with the value those datasets had
