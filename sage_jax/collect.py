@@ -36,7 +36,7 @@ _EMPTY_DETOUR = flags.DEFINE_float("empty_detour", 0.0, "sort_blocks: probabilit
                                    "(also) hovers over an empty rack slot, recorded actions heading for the right "
                                    "block (sage_jax.sim.experts.sort_blocks); 0 = none")
 _PLACEMENTS = flags.DEFINE_integer("placements", 0, "the endless variants (sort_blocks:endless, :clutter, "
-                                  ":clutter_near): end each episode after "
+                                  ":clutter_near, :clutter_orange): end each episode after "
                                   "this many placements (e.g. 6: past the 4th the demonstrations show the stage "
                                   "wrapping from blue_2 to red_1, as the endless protocol does); 0 = the endless "
                                   "protocol's 50")

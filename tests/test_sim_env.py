@@ -164,12 +164,15 @@ def test_push_buttons_clutter_variant():
         env.close()
 
 
-@pytest.mark.parametrize("variant, task_gap, any_gap", [("clutter", 40, 25), ("clutter_near", 20, 20)])
-def test_sort_blocks_clutter_variant(variant, task_gap, any_gap):
+@pytest.mark.parametrize("variant, red_gap, blue_gap, any_gap, orange",
+                         [("clutter", 40, 40, 25, 0.0), ("clutter_near", 20, 20, 20, 0.4),
+                          ("clutter_orange", 20, 40, 20, 1 / 3)])
+def test_sort_blocks_clutter_variant(variant, red_gap, blue_gap, any_gap, orange):
     # :clutter (a variant to train on): the endless variant's scene for the same seed, plus 0-2 blocks in the
     # rack's free slots, in saturated colours at least 40° of hue from red and blue and 25° from the
     # distracting yellow and green; it restocks and counts like :endless, and grasping one is a failure.
-    # :clutter_near is the same with hues down to 20° from all four, the orange between red and yellow too.
+    # :clutter_near is the same with hues down to 20° from all four, the orange between red and yellow too;
+    # :clutter_orange is :clutter plus that orange gap alone (one block in three), still 40° from blue.
     import colorsys
     from sage_jax.sim.tasks import sort_blocks as sb
     assert f"sort_blocks:{variant}" in list_tasks()
@@ -197,7 +200,7 @@ def test_sort_blocks_clutter_variant(variant, task_gap, any_gap):
                 h, sat, v = colorsys.rgb_to_hsv(*map(float, rgba[:3]))
                 assert sat >= 0.6 - 1e-6 and v >= 0.6 - 1e-6, (seed, b, rgba)
                 gap = {c: abs((h * 360 - t + 180) % 360 - 180) for c, t in hue.items()}
-                assert min(gap["red"], gap["blue"]) >= task_gap - 1e-6, (seed, b, gap)
+                assert gap["red"] >= red_gap - 1e-6 and gap["blue"] >= blue_gap - 1e-6, (seed, b, gap)
                 assert min(gap.values()) >= any_gap - 1e-6, (seed, b, gap)
                 hues.append(h * 360)
             for b in set(env.task.blocks) - set(env.task.on_table):  # left out or spare: under the table
@@ -205,8 +208,14 @@ def test_sort_blocks_clutter_variant(variant, task_gap, any_gap):
             if extra and clutter_seed is None:
                 clutter_seed = seed
         assert counts == {0, 1, 2}
-        # between red and yellow (orange): only :clutter_near has hard negatives there
-        assert any(hue["red"] < h < hue["yellow"] for h in hues) == (variant == "clutter_near"), sorted(hues)
+        # between red and yellow (orange): only :clutter_near and :clutter_orange have hard negatives there
+        assert any(hue["red"] < h < hue["yellow"] for h in hues) == (orange > 0), sorted(hues)
+        # ... and how often: the share of the variant's clutter colours that fall there
+        ranges, weights = sb.CLUTTER_COLOURS[variant]
+        rng = np.random.default_rng(0)
+        drawn = [colorsys.rgb_to_hsv(*sb.hue_colour(rng, ranges, weights=weights)[:3])[0] * 360 for _ in range(3000)]
+        share = np.mean([hue["red"] < h < hue["yellow"] for h in drawn])
+        assert abs(share - orange) < 0.03, (variant, share)
         env.reset(seed=clutter_seed)
         p = env.body_pos("clutter_0")
         for z, w, n in ((0.12, OPEN, 25), (0.02, OPEN, 15), (0.02, CLOSED, 5)):

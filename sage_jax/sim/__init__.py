@@ -12,7 +12,8 @@ Tasks (DESIGN §6), each with ground-truth stages and a wrong-order failure that
   same pressed and unpressed (``:distracting`` adds a grey button);
 - ``sort_blocks`` red_1 -> blue_1 -> red_2 -> blue_2 into a bin that hides what it holds
   (``:distracting`` adds yellow and green blocks; ``:endless`` restocks, up to 50 grasps;
-  ``:clutter`` and ``:clutter_near``, to train on, are ``:endless`` with blocks of other colours);
+  ``:clutter``, ``:clutter_near`` and ``:clutter_orange``, to train on, are ``:endless`` with blocks of
+  other colours);
 - ``wipe_dish`` grab_cloth -> dip_cloth -> wipe_dish; wet cloth looks like dry
   (``:distracting`` adds yellow and green blocks).
 

@@ -7,11 +7,12 @@ from sage_jax.sim.tasks.base import Task
 # every task and its variants (None: the standard task); the one list of them
 VARIANTS = {
     "push_buttons": (None, "distracting", "scattered", "clutter"),
-    "sort_blocks": (None, "distracting", "endless", "patch", "scattered", "clutter", "clutter_near"),
+    "sort_blocks": (None, "distracting", "endless", "patch", "scattered", "clutter", "clutter_near",
+                    "clutter_orange"),
     "wipe_dish": (None, "distracting", "scattered"),
 }
 # per task, the variants that restock the table and count placements up to a goal (the endless protocol)
-ENDLESS_VARIANTS = {"sort_blocks": ("endless", "clutter", "clutter_near")}
+ENDLESS_VARIANTS = {"sort_blocks": ("endless", "clutter", "clutter_near", "clutter_orange")}
 
 
 def is_endless(task: str, variant: str | None) -> bool:

@@ -20,6 +20,10 @@ episode and are never restocked.
 (NEAR_CLUTTER_HUES: every gap at least 20° from red, yellow, green and blue, orange included), hard
 negatives for the colour a block has; the same scenes as ``clutter`` for the same seed, other colours.
 
+``clutter_orange``: ``clutter`` with one hard negative only, the orange gap between red and yellow
+(ORANGE_CLUTTER_HUES, drawn one time in three): it brackets the unseen yellow as ``clutter_near`` does, and
+keeps every clutter hue at least 40° from blue and from the purple side of red, as ``clutter`` does.
+
 Layouts:
 - default (and ``:distracting``, ``:endless``): a rack of 2 x 4 slots in front of the bin, 11 cm by 8.5 cm
   apart, as blocks are set out for sorting. The standard task's 3 red and 3 blue blocks take 6 of the 8
@@ -60,9 +64,16 @@ CLUTTER_HUES = ((78.0, 100.0), (151.0, 187.0), (268.0, 321.0))
 # yellow as red
 NEAR_CLUTTER_HUES = ((22.0, 32.0), (73.0, 105.0), (146.0, 207.0), (248.0, 341.0))
 NEAR_CLUTTER_WEIGHTS = (2.0, 1.0, 1.0, 1.0)
+# :clutter_orange: :clutter's hues and the orange gap of :clutter_near, the orange one time in three and
+# :clutter's gaps by their widths otherwise: the 2026-12-24 :clutter_near run read yellow right and swapped
+# red and blue, and this keeps the hard negative that yellow needs without the ones beside red and blue
+ORANGE_CLUTTER_HUES = (NEAR_CLUTTER_HUES[0], *CLUTTER_HUES)
+_CLUTTER_WIDTHS = tuple(hi - lo for lo, hi in CLUTTER_HUES)
+ORANGE_CLUTTER_WEIGHTS = (sum(_CLUTTER_WIDTHS) / 2, *_CLUTTER_WIDTHS)  # orange: half the others' weight, 1 in 3
 # the variants with clutter blocks, and the hue ranges and weights their colours are drawn from (hue_colour;
 # None: by the ranges' widths)
-CLUTTER_COLOURS = {"clutter": (CLUTTER_HUES, None), "clutter_near": (NEAR_CLUTTER_HUES, NEAR_CLUTTER_WEIGHTS)}
+CLUTTER_COLOURS = {"clutter": (CLUTTER_HUES, None), "clutter_near": (NEAR_CLUTTER_HUES, NEAR_CLUTTER_WEIGHTS),
+                   "clutter_orange": (ORANGE_CLUTTER_HUES, ORANGE_CLUTTER_WEIGHTS)}
 HALF = 0.02  # block half size
 GRIP_WIDTH = 2 * HALF
 HIDDEN_Z = -0.5  # where blocks in the bin go (under the table)
