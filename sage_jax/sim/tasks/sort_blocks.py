@@ -22,7 +22,8 @@ negatives for the colour a block has; the same scenes as ``clutter`` for the sam
 
 ``clutter_orange``: ``clutter`` with one hard negative only, the orange gap between red and yellow
 (ORANGE_CLUTTER_HUES, drawn one time in three): it brackets the unseen yellow as ``clutter_near`` does, and
-keeps every clutter hue at least 40° from blue and from the purple side of red, as ``clutter`` does.
+keeps every clutter hue at least 40° from blue and from the purple side of red, as ``clutter`` does. Trained
+on, it too stopped the unseen-colour grasps and swapped red and blue more often (RESULTS.md, 2026-12-24).
 
 Layouts:
 - default (and ``:distracting``, ``:endless``): a rack of 2 x 4 slots in front of the bin, 11 cm by 8.5 cm
@@ -66,7 +67,8 @@ NEAR_CLUTTER_HUES = ((22.0, 32.0), (73.0, 105.0), (146.0, 207.0), (248.0, 341.0)
 NEAR_CLUTTER_WEIGHTS = (2.0, 1.0, 1.0, 1.0)
 # :clutter_orange: :clutter's hues and the orange gap of :clutter_near, the orange one time in three and
 # :clutter's gaps by their widths otherwise: the 2026-12-24 :clutter_near run read yellow right and swapped
-# red and blue, and this keeps the hard negative that yellow needs without the ones beside red and blue
+# red and blue, and this keeps the hard negative that yellow needs without the ones beside red and blue (its
+# run swapped them no less often, so those hues are not what causes the swaps)
 ORANGE_CLUTTER_HUES = (NEAR_CLUTTER_HUES[0], *CLUTTER_HUES)
 _CLUTTER_WIDTHS = tuple(hi - lo for lo, hi in CLUTTER_HUES)
 ORANGE_CLUTTER_WEIGHTS = (sum(_CLUTTER_WIDTHS) / 2, *_CLUTTER_WIDTHS)  # orange: half the others' weight, 1 in 3
