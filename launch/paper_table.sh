@@ -40,8 +40,9 @@ EMPTY_DETOUR=${EMPTY_DETOUR-0}
 # the standard and distracting variants), e.g. TRAIN_VARIANTS=push_buttons:clutter
 TRAIN_VARIANTS=${TRAIN_VARIANTS-push_buttons:clutter sort_blocks:clutter}
 # placements after which a demonstration of sort_blocks:endless ends (sage_jax.collect --placements; used when
-# TRAIN_VARIANTS names one of the endless variants: sort_blocks:endless, or :clutter / :clutter_near / :clutter_orange, the
-# endless variant with blocks of other colours in the rack): past 4, the stage wraps from blue_2 to red_1 once
+# TRAIN_VARIANTS names one of the endless variants: sort_blocks:endless, or :clutter / :clutter_near /
+# :clutter_orange, the endless variant with blocks of other colours in the rack): past 4, the stage wraps from
+# blue_2 to red_1 once
 PLACEMENTS=${PLACEMENTS-6}
 # training steps per task where they differ from the config's, as task=steps (both methods alike; empty:
 # the config's 6000 for every task). sort_blocks and wipe_dish train for 9000. On sort_blocks (whose

@@ -13,7 +13,7 @@ import sys
 
 from absl import app, flags
 
-from sage_jax.sim.registry import list_tasks
+from sage_jax.sim.registry import endless_names, list_tasks
 
 _TASK = flags.DEFINE_string("task", "push_buttons", f"task[:variant], one of: {', '.join(list_tasks())}")
 _EPISODES = flags.DEFINE_integer("episodes", 150, "total episodes the dataset should hold")
@@ -35,8 +35,8 @@ _DETOUR = flags.DEFINE_float("detour", 0.0, "sort_blocks: probability per approa
 _EMPTY_DETOUR = flags.DEFINE_float("empty_detour", 0.0, "sort_blocks: probability per approach that the arm "
                                    "(also) hovers over an empty rack slot, recorded actions heading for the right "
                                    "block (sage_jax.sim.experts.sort_blocks); 0 = none")
-_PLACEMENTS = flags.DEFINE_integer("placements", 0, "the endless variants (sort_blocks:endless, :clutter, "
-                                  ":clutter_near, :clutter_orange): end each episode after "
+_PLACEMENTS = flags.DEFINE_integer("placements", 0, f"the endless variants ({', '.join(endless_names())}): "
+                                  "end each episode after "
                                   "this many placements (e.g. 6: past the 4th the demonstrations show the stage "
                                   "wrapping from blue_2 to red_1, as the endless protocol does); 0 = the endless "
                                   "protocol's 50")
