@@ -142,7 +142,7 @@ def make_train_step(model: SAGE, schedule: diffusion.Schedule, tx: optax.Gradien
         params = optax.apply_updates(state.params, updates)
         ema = (None if state.ema_params is None
                else ema_update(state.ema_params, params, ema_decay(state.step, cfg.ema_power, cfg.ema_max)))
-        metrics["grad_norm"] = optax.global_norm(grads)
+        metrics["grad_norm"] = optax.tree.norm(grads)
         if lr_schedule is not None:
             metrics["lr"] = lr_schedule(state.step)
         return TrainState(state.step + 1, params, ema, opt_state), metrics
