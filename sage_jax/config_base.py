@@ -23,7 +23,9 @@ def default_config() -> ml_collections.ConfigDict:
     c.data.window = 8  # L: frames per window of the scanned state recurrence
     c.data.rotation = "rot6d"  # 'rot6d' (network sees 6-D rotations) or 'none' (vectors used as stored)
     # 'absolute' targets (Diffusion Policy) or 'relative' to the TCP pose observed with the chunk (UMI);
-    # sage_jax.data.action_frame. Evaluation and the robot always get absolute targets.
+    # sage_jax.data.action_frame. Evaluation and the robot always get absolute targets. On sort_blocks
+    # (sim_cpu, 9000 steps) relative made 0.65 / 0.45 at the last stage against absolute's 1.00 / 0.85
+    # (standard / distracting; RESULTS.md 2026-12-24, eighth sitting)
     c.data.action_frame = "absolute"
     c.data.crop = 84  # square crop in pixels (random in training, centre at evaluation); 0 = no crop
     c.data.val_fraction = 0.1  # held-out episodes (deterministic split)
