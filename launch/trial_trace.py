@@ -2,8 +2,9 @@
 in each predicted stage, the task's events (grasps, drops, placements, presses, with their steps), the
 lowest and the final TCP position, on push_buttons the closest approach to the first button
 (distance in the table plane, and the TCP height there), and on sort_blocks every close of the gripper
-(the nearest block's offset from the jaws, the yaw between them, and whether it held). A diagnosis
-for a checkpoint whose success table says only "0/3 stages".
+(the nearest block's offset from the jaws when the close was commanded and again when the grasp was
+decided, the yaw between them, and whether it held). A diagnosis for a checkpoint whose success table
+says only "0/3 stages".
 
     python launch/trial_trace.py --checkpoint runs/pb_sage --seeds 0:6 [--task sort_blocks] [--step N] \
         [--guidance_scale W] [--guidance_min_noise 0.15] --out trace.json

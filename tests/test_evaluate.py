@@ -162,6 +162,9 @@ def test_trial_trace_reports_where_the_policy_went():
     closes = row["closes"]
     assert len(closes) == 4 and [c["held"] for c in closes] == [c["block"] for c in closes]
     assert all(np.hypot(*c["offset_mm"][:2]) < 22 and abs(c["yaw_off_deg"]) < 6 for c in closes)
+    # and where each grasp was decided: later than the command, on the block it held, still within the rule
+    assert all(c["decided"]["block"] == c["held"] and c["decided"]["step"] >= c["step"] for c in closes)
+    assert all(np.hypot(*c["decided"]["offset_mm"][:2]) < 22 for c in closes)
 
 
 def test_evaluate_overrides_guidance_and_denoising_steps(tmp_path):

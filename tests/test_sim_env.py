@@ -115,6 +115,37 @@ def test_sort_blocks_wrong_colour_grasp_fails():
     env.close()
 
 
+def test_grasp_decisions_are_logged_where_they_are_decided():
+    """env.grasp_checks: one entry per close that reached a block's width, with the nearest block's centre
+    in the TCP frame at that moment and what was held; a close 30 mm beside a block misses and says so."""
+    from sage_jax.sim.env import GRASP_TOLERANCE_XY
+    from sage_jax.sim.tasks import sort_blocks as sb
+    env = make_env("sort_blocks", image_size=32)
+    try:
+        env.reset(seed=2)
+        red = env.task.table_blocks("red")[0]
+        p = env.body_pos(red)
+
+        def close_at(xy):
+            for z, w, n in ((0.12, OPEN, 25), (sb.HALF, OPEN, 15), (sb.HALF, CLOSED, 5), (0.12, CLOSED, 10)):
+                for _ in range(n):
+                    env.step(np.r_[xy, z, DOWN, w])
+
+        close_at(p[:2] + [0.030, 0.0])
+        assert env.attached is None and len(env.grasp_checks) == 1
+        miss = env.grasp_checks[0]
+        assert miss["object"] == red and miss["held"] is None
+        assert 26 < np.hypot(*miss["offset_mm"][:2]) < 34 and 1000 * GRASP_TOLERANCE_XY < 26
+        close_at(p[:2])
+        hit = env.grasp_checks[1]
+        assert env.attached == red and hit["held"] == red and hit["step"] > miss["step"]
+        assert np.hypot(*hit["offset_mm"][:2]) < 6
+        env.reset(seed=2)
+        assert env.grasp_checks == []
+    finally:
+        env.close()
+
+
 def test_distracting_variants_add_unseen_colours():
     env = make_env("push_buttons:distracting", image_size=48)
     assert env.has_body("cap_grey")

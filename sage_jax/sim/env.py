@@ -98,6 +98,7 @@ class SimEnv:
         self.step_count = 0
         self.time = 0.0
         self.seed: int | None = None
+        self.grasp_checks: list[dict] = []  # one per decided grasp this episode: see `_try_grasp`
         task.env = self
 
     # ------------------------------------------------------------------ objects (used by tasks)
@@ -136,6 +137,7 @@ class SimEnv:
         self.step_count = 0
         self.time = 0.0
         self.attached = None
+        self.grasp_checks = []
         mujoco.mj_resetData(self.model, self.data)
         self._jitter_appearance(rng)
         q0 = kin.HOME_Q + rng.normal(0.0, 0.03, 6)
@@ -205,12 +207,24 @@ class SimEnv:
         self._sync()
 
     def _try_grasp(self, was_width: float) -> None:
+        """Attach an object if the closing jaws just passed its width with its centre between them.
+
+        The decision is made once per close, in the substep where the jaws pass the object's width
+        (+2 mm); the object is held if its centre is then within `GRASP_TOLERANCE_XY` of the TCP axis
+        and `GRASP_TOLERANCE_Z` of the TCP height. Each decision is logged in ``grasp_checks``: the
+        control step, the nearest such object, its centre in the TCP frame (mm: across the jaws, i.e.
+        the axis they close along; along the jaw faces; height) and what was held (None for a miss),
+        so that a miss can be measured where it was decided rather than where the close was commanded
+        (`trial_trace` reports both)."""
         T = self.arm.tcp()
+        nearest = None
         for name, width in self.task.graspable().items():
             if not (self.arm.width <= width + 0.002 <= was_width + 1e-9):
                 continue
             p = self.body_pos(name)
             d = np.linalg.inv(T)[:3, :3] @ (p - T[:3, 3])  # object centre in the TCP frame
+            if nearest is None or np.hypot(d[0], d[1]) < np.hypot(*nearest[1][:2]):
+                nearest = (name, d)
             if np.hypot(d[0], d[1]) < GRASP_TOLERANCE_XY and abs(d[2]) < GRASP_TOLERANCE_Z:
                 self.attached = name
                 self.arm.stop_width = width
@@ -222,7 +236,11 @@ class SimEnv:
                 Tobj[:3, :3] = R.reshape(3, 3)
                 self._attach_offset = np.linalg.inv(T) @ Tobj
                 self.task.on_grasp(name)
-                return
+                nearest = (name, d)
+                break
+        if nearest is not None:
+            self.grasp_checks.append({"step": self.step_count, "object": nearest[0],
+                                      "offset_mm": (nearest[1] * 1000).round(1).tolist(), "held": self.attached})
 
     def _sync(self) -> None:
         d = self.data

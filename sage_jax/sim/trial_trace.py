@@ -5,7 +5,11 @@ placements, presses, stage completions, with the step of each), the lowest TCP h
 TCP position. For push_buttons also the closest approach to the first button (in the table plane, with
 the TCP height there). For sort_blocks every close command ("closes"): its step, the nearest block on the
 table, that block's centre in the TCP frame (mm: across the jaws, along them, height), the yaw between
-the jaws and the block's nearest face pair (degrees), and whether the close held a block."""
+the jaws and the block's nearest face pair (degrees), whether the close held a block, and where the
+grasp was decided ("decided": the nearest block's centre in the TCP frame, mm, in the substep where the
+closing jaws passed the block's width, which is what `SimEnv._try_grasp` holds to its 22 mm rule; the arm
+is still moving between the command and that moment, so the two offsets differ). A close that never
+reached the block's width (the policy opened again first) has no "decided"."""
 
 from __future__ import annotations
 
@@ -66,6 +70,10 @@ def trace(env, policy, seed: int, steps_per_chunk: int | None = None) -> dict:
         for i, c in enumerate(closes):
             until = closes[i + 1]["step"] if i + 1 < len(closes) else len(tcps)
             c["held"] = next((w for at, w in grasps if c["step"] <= at <= until), None)
+            decided = [g for g in env.grasp_checks if c["step"] <= g["step"] < until]
+            if decided:
+                c["decided"] = {"step": decided[0]["step"], "block": decided[0]["object"],
+                                "offset_mm": decided[0]["offset_mm"]}
         row["closes"] = closes
     if env.task.name != "push_buttons":
         return row
