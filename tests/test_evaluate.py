@@ -165,6 +165,7 @@ def test_trial_trace_reports_where_the_policy_went():
     # and where each grasp was decided: later than the command, on the block it held, still within the rule
     assert all(c["decided"]["block"] == c["held"] and c["decided"]["step"] >= c["step"] for c in closes)
     assert all(np.hypot(*c["decided"]["offset_mm"][:2]) < 22 for c in closes)
+    assert all(np.hypot(*c["aimed_mm"][:2]) < 12 for c in closes)  # the expert aims at the centre (+- 7 mm)
 
 
 def test_evaluate_overrides_guidance_and_denoising_steps(tmp_path):

@@ -3,24 +3,29 @@
 For every task: the frames spent in each predicted stage, the task's event log (grasps, drops,
 placements, presses, stage completions, with the step of each), the lowest TCP height and the final
 TCP position. For push_buttons also the closest approach to the first button (in the table plane, with
-the TCP height there). For sort_blocks every close command ("closes"): its step, the nearest block on the
-table, that block's centre in the TCP frame (mm: across the jaws, along them, height), the yaw between
-the jaws and the block's nearest face pair (degrees), whether the close held a block, and where the
-grasp was decided ("decided": the nearest block's centre in the TCP frame, mm, in the substep where the
-closing jaws passed the block's width, which is what `SimEnv._try_grasp` holds to its 22 mm rule; the arm
-is still moving between the command and that moment, so the two offsets differ). A close that never
-reached the block's width (the policy opened again first) has no "decided"."""
+the TCP height there). For sort_blocks every close command ("closes"): its step, the nearest
+block on the table, that block's centre in the TCP frame (mm: across the jaws, along them, height), the
+same in the frame of the TCP target that the close command itself gave ("aimed_mm": where the policy
+meant to close), the yaw between the jaws and the block's nearest face pair (degrees), whether the close
+held a block, and where the grasp was decided ("decided": the nearest block's centre in the TCP frame,
+mm, in the substep where the closing jaws passed the block's width, which is what `SimEnv._try_grasp`
+holds to its 22 mm rule, with its control step: from open, the jaws take 1-2 steps to reach a block's
+width, and the arm goes on moving to the targets of those steps, so the three offsets differ). A close
+that never reached the block's width (the policy opened again first) has no "decided"."""
 
 from __future__ import annotations
 
 import numpy as np
 
+from sage_jax.sim import ur5_kinematics as kin
+
 
 CLOSE_BELOW = 0.06  # a commanded gripper width below this (m), from above it, is a close command
 
 
-def _close_attempt(env, step: int) -> dict:
-    """Where the jaws were, relative to the nearest block on the table, when a close was commanded."""
+def _close_attempt(env, step: int, action) -> dict:
+    """Where the jaws were, relative to the nearest block on the table, when a close was commanded, and
+    where the close's own TCP target put that block ("aimed_mm", the same axes)."""
     T = env.tcp_matrix()
     blocks = env.task.table_blocks()
     if not blocks:
@@ -28,11 +33,13 @@ def _close_attempt(env, step: int) -> dict:
     d = [np.linalg.norm(env.body_pos(b)[:2] - T[:2, 3]) for b in blocks]
     b = blocks[int(np.argmin(d))]
     local = T[:3, :3].T @ (env.body_pos(b) - T[:3, 3])
+    target = kin.pose_to_matrix(np.asarray(action[:6], np.float64))
+    aimed = target[:3, :3].T @ (env.body_pos(b) - target[:3, 3])
     block_yaw = env.body_yaw(b)
     tool_yaw = np.arctan2(T[1, 0], T[0, 0])
     off = (tool_yaw - block_yaw + np.pi / 4) % (np.pi / 2) - np.pi / 4
     return {"step": step, "block": b, "offset_mm": (local * 1000).round(1).tolist(),
-            "yaw_off_deg": round(float(np.degrees(off)), 1)}
+            "aimed_mm": (aimed * 1000).round(1).tolist(), "yaw_off_deg": round(float(np.degrees(off)), 1)}
 
 
 def trace(env, policy, seed: int, steps_per_chunk: int | None = None) -> dict:
@@ -47,7 +54,7 @@ def trace(env, policy, seed: int, steps_per_chunk: int | None = None) -> dict:
     def logged(action):
         closing = sorting and action[6] < CLOSE_BELOW <= env.arm.target_width and env.attached is None
         if closing:
-            closes.append(_close_attempt(env, len(tcps)))
+            closes.append(_close_attempt(env, len(tcps), action))
         res = step(action)
         tcps.append(env.tcp_pose()[:3].copy())
         return res
