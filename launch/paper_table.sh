@@ -28,7 +28,8 @@ TRIALS=${TRIALS:-20}
 TASKS=${TASKS:-"push_buttons sort_blocks wipe_dish"}
 # DART-style disturbances of the expert's executed TCP targets, in metres (sage_jax.collect --perturb; 0 = none)
 PERTURB=${PERTURB-0.03}
-# probability per press, grasp or dip that the expert misses and retries (sage_jax.collect --near_miss; 0 = none)
+# probability per press, grasp or dip that the expert misses and retries (sage_jax.collect --near_miss; 0 = none;
+# 0.2 on sort_blocks doubled the policy's own missed closes, at the near misses' distance: RESULTS.md, 2026-12-24)
 NEAR_MISS=${NEAR_MISS-0.1}
 # probability per sort_blocks approach that the arm first hovers over a block of the other colour, the recorded
 # actions going to the right one (sage_jax.collect --detour; 0 = none; only sort_blocks has detours)
