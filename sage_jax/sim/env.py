@@ -223,9 +223,10 @@ class SimEnv:
                 continue
             p = self.body_pos(name)
             d = np.linalg.inv(T)[:3, :3] @ (p - T[:3, 3])  # object centre in the TCP frame
-            if nearest is None or np.hypot(d[0], d[1]) < np.hypot(*nearest[1][:2]):
-                nearest = (name, d)
-            if np.hypot(d[0], d[1]) < GRASP_TOLERANCE_XY and abs(d[2]) < GRASP_TOLERANCE_Z:
+            off_axis = float(np.hypot(d[0], d[1]))
+            if nearest is None or off_axis < nearest[2]:
+                nearest = (name, d, off_axis)
+            if off_axis < GRASP_TOLERANCE_XY and abs(d[2]) < GRASP_TOLERANCE_Z:
                 self.attached = name
                 self.arm.stop_width = width
                 self.arm.width = max(self.arm.width, width)
@@ -236,7 +237,7 @@ class SimEnv:
                 Tobj[:3, :3] = R.reshape(3, 3)
                 self._attach_offset = np.linalg.inv(T) @ Tobj
                 self.task.on_grasp(name)
-                nearest = (name, d)
+                nearest = (name, d, off_axis)
                 break
         if nearest is not None:
             self.grasp_checks.append({"step": self.step_count, "object": nearest[0],
