@@ -37,6 +37,9 @@ DETOUR=${DETOUR-0.8}
 # probability per sort_blocks approach that the arm (also) hovers over an empty rack slot, the recorded actions
 # going to the right block (sage_jax.collect --empty_detour; 0 = none; only sort_blocks)
 EMPTY_DETOUR=${EMPTY_DETOUR-0}
+# probability per sort_blocks grasp that the descent first stops beside the block, above its top, then over it,
+# the recorded actions going straight down (sage_jax.collect --aim_detour; 0 = none; only sort_blocks)
+AIM_DETOUR=${AIM_DETOUR-0}
 # task:variant names to collect the demonstrations from instead of the standard task (evaluation stays on
 # the standard and distracting variants), e.g. TRAIN_VARIANTS=push_buttons:clutter
 TRAIN_VARIANTS=${TRAIN_VARIANTS-push_buttons:clutter sort_blocks:clutter}
@@ -76,13 +79,14 @@ for task in $TASKS; do
   for tv in $TRAIN_VARIANTS; do [ "${tv%%:*}" = "$task" ] && source_task=$tv; done
   detour=$([ "$task" = sort_blocks ] && echo "$DETOUR" || echo 0)
   empty_detour=$([ "$task" = sort_blocks ] && echo "$EMPTY_DETOUR" || echo 0)
+  aim_detour=$([ "$task" = sort_blocks ] && echo "$AIM_DETOUR" || echo 0)
   # the endless variants (sage_jax.sim.registry.ENDLESS_VARIANTS) take PLACEMENTS, the others 0
   placements=$($PY -c "import sys; from sage_jax.sim.registry import is_endless, parse_task
 print($PLACEMENTS if is_endless(*parse_task(sys.argv[1])) else 0)" "$source_task") || exit 1
   say "$task: dataset ($EPISODES episodes of $source_task) -> $data"
   $PY -m sage_jax.collect --task "$source_task" --episodes "$EPISODES" --image_size "$IMAGE_SIZE" \
     --perturb "$PERTURB" --near_miss "$NEAR_MISS" --detour "$detour" --empty_detour "$empty_detour" \
-    --placements "$placements" --out "$data"
+    --aim_detour "$aim_detour" --placements "$placements" --out "$data"
   for method in $METHODS; do
     run="$OUT/runs/${task}_$method"
     flag=$([ "$method" = dp ] && echo "--config.model.use_state=False" || echo "")

@@ -35,6 +35,9 @@ _DETOUR = flags.DEFINE_float("detour", 0.0, "sort_blocks: probability per approa
 _EMPTY_DETOUR = flags.DEFINE_float("empty_detour", 0.0, "sort_blocks: probability per approach that the arm "
                                    "(also) hovers over an empty rack slot, recorded actions heading for the right "
                                    "block (sage_jax.sim.experts.sort_blocks); 0 = none")
+_AIM_DETOUR = flags.DEFINE_float("aim_detour", 0.0, "sort_blocks: probability per grasp that the descent first "
+                                 "stops 25-40 mm beside the block, above its top, then over it, recorded actions "
+                                 "going straight down to it (sage_jax.sim.experts.sort_blocks); 0 = none")
 _PLACEMENTS = flags.DEFINE_integer("placements", 0, f"the endless variants ({', '.join(endless_names())}): "
                                   "end each episode after "
                                   "this many placements (e.g. 6: past the 4th the demonstrations show the stage "
@@ -52,7 +55,8 @@ def main(argv) -> None:
         summary = collect(_TASK.value, _EPISODES.value, _OUT.value, workers=_WORKERS.value,
                           image_size=_IMAGE_SIZE.value, boundary=_BOUNDARY.value, seed=_SEED.value,
                           perturb=_PERTURB.value, near_miss=_NEAR_MISS.value, detour=_DETOUR.value,
-                          placements=_PLACEMENTS.value, empty_detour=_EMPTY_DETOUR.value)
+                          placements=_PLACEMENTS.value, empty_detour=_EMPTY_DETOUR.value,
+                          aim_detour=_AIM_DETOUR.value)
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         sys.exit(2)

@@ -1,6 +1,8 @@
 """Wrong-colour detours in the sort_blocks demonstrations (collect --detour): the arm hovers over a block of
 the other colour before it comes to the right one, while the recorded actions go straight to the right one;
-empty-slot detours (collect --empty_detour) stop over a rack slot without a block the same way."""
+empty-slot detours (collect --empty_detour) stop over a rack slot without a block the same way; aim detours
+(collect --aim_detour) stop beside the block being grasped, then over it, while the recorded descent goes straight
+down."""
 
 import numpy as np
 import pytest
@@ -95,15 +97,77 @@ def test_empty_slot_detours_stop_over_a_slot_without_a_block_and_keep_the_record
         env.close()
 
 
+def test_aim_detours_stop_beside_the_block_then_over_it_while_the_recorded_descent_goes_straight_down():
+    from sage_jax.sim.experts.sort_blocks import AIM_DETOUR_HEIGHT, AIM_DETOUR_MM
+
+    env = make_env("sort_blocks", image_size=32)
+    try:
+        env.reset(seed=3)
+        expert = make_expert(env, seed=3)
+        expert.aim_detour = 1.0
+        rows = []  # recorded action, executed action, detour stop (or None), the segment's planned target, TCP
+        for _ in range(700):
+            a = expert.act()
+            stop = None if expert._detour is None else np.array(expert._detour["to"])
+            executed = a.copy()
+            executed[:3] += expert.executed_offset
+            rows.append((a, executed, stop, expert.queue[0].pos.copy() if expert.queue else None,
+                         env.tcp_matrix()[:3, 3].copy()))
+            if env.step(executed).done:
+                break
+        assert env.task.completed == 4 and not env.task.failed  # every grasp detoured, and still sorted
+        starts = [s for tag, s in expert.events if tag == "aim_detour"]
+        closes = [s for tag, s in expert.events if tag == "grasp"]
+        assert len(starts) == len(closes) == 4  # one per grasp, each before its close
+        assert all(s < c for s, c in zip(starts, closes))
+        held = [c for c in env.grasp_checks if c["held"] is not None]
+        assert len(held) == 4 and all(c["step"] - close <= 2 for c, close in zip(held, closes))
+        assert all(np.linalg.norm(c["offset_mm"][:2]) < 12 for c in held)  # each close came down on its block
+        for s, close in zip(starts, closes):
+            plan = rows[s][3]  # the descent's target: the block (within its aim jitter), at grasp height
+            seg = rows[s:close]
+            stops = []
+            for r in seg:
+                if r[2] is not None and (not stops or not np.array_equal(stops[-1], r[2])):
+                    stops.append(r[2])
+            assert len(stops) == 2
+            beside, over = stops
+            assert AIM_DETOUR_MM[0] - 0.1 <= 1000 * np.linalg.norm(beside[:2] - plan[:2]) <= AIM_DETOUR_MM[1] + 0.1
+            assert np.allclose(over[:2], plan[:2]) and over[2] == beside[2]
+            assert AIM_DETOUR_HEIGHT[0] <= beside[2] <= AIM_DETOUR_HEIGHT[1]
+            executed = np.stack([r[1][:3] for r in seg])
+            # the executed target reaches the stop beside the block, and the arm's TCP stays above the block's
+            # top (0.04 m) until it is over it again
+            at_beside = np.linalg.norm(executed - beside, axis=1) < 0.005
+            assert at_beside.sum() >= 2
+            first_over = int(np.argmax(np.linalg.norm(executed - over, axis=1) < 0.005))
+            assert first_over > np.flatnonzero(at_beside)[-1]
+            tcp = np.stack([r[4] for r in seg])
+            off = np.linalg.norm(tcp[:, :2] - plan[:2], axis=1)
+            assert tcp[(off > 0.022) & (np.arange(len(seg)) > 0), 2].min() > 0.045
+            # the recorded actions go straight down to the block, gripper open, and never to the stop beside it
+            recorded = np.stack([r[0] for r in seg])
+            assert np.linalg.norm(recorded[:, :2] - plan[:2], axis=1).max() < 0.008
+            assert np.all(recorded[:, 6] > 0.08)
+            assert np.linalg.norm(recorded[:, :2] - beside[:2], axis=1).min() > 0.02
+    finally:
+        env.close()
+
+
 def test_rate_zero_changes_nothing_and_other_experts_refuse_detours():
     env = make_env("sort_blocks", image_size=32)
     try:
         plain = expert_episode(env, make_expert(env, seed=5), 5)
-        zero = expert_episode(env, make_expert(env, seed=5), 5, detour=0.0, empty_detour=0.0)
+        zero = expert_episode(env, make_expert(env, seed=5), 5, detour=0.0, empty_detour=0.0, aim_detour=0.0)
         assert np.array_equal(plain["action"], zero["action"]) and zero["info"]["detours"] == 0
+        assert zero["info"]["aim_detours"] == 0
         assert zero["info"]["disturbed_frames"] == 0
         some = expert_episode(env, make_expert(env, seed=5), 5, detour=0.5)
         assert some["info"]["success"] and some["info"]["detours"] >= 1 and some["info"]["disturbed_frames"] > 0
+        aimed = expert_episode(env, make_expert(env, seed=5), 5, aim_detour=0.5)
+        assert aimed["info"]["success"] and aimed["info"]["aim_detours"] >= 1 and aimed["info"]["detours"] == 0
+        with pytest.raises(ValueError, match="aim_detour=2.0: expected a probability"):
+            expert_episode(env, make_expert(env, seed=5), 5, aim_detour=2.0)
         with pytest.raises(ValueError, match="probability per approach"):
             expert_episode(env, make_expert(env, seed=5), 5, detour=1.5)
         with pytest.raises(ValueError, match="empty_detour=-0.1: expected a probability"):
@@ -116,6 +180,8 @@ def test_rate_zero_changes_nothing_and_other_experts_refuse_detours():
             expert_episode(env, make_expert(env, seed=0), 0, detour=0.2)
         with pytest.raises(ValueError, match="flag --empty_detour is for sort_blocks"):
             expert_episode(env, make_expert(env, seed=0), 0, empty_detour=0.2)
+        with pytest.raises(ValueError, match="flag --aim_detour is for sort_blocks"):
+            expert_episode(env, make_expert(env, seed=0), 0, aim_detour=0.2)
     finally:
         env.close()
 
@@ -128,9 +194,13 @@ def test_collect_records_the_detour_rate_and_keeps_it(tmp_path):
     from sage_jax.data.dataset import Dataset
     ds = Dataset.open(out)
     assert ds.manifest["metadata"]["detour"] == 0.5 and ds.load_episode(0).info["detours"] >= 1
-    assert ds.manifest["metadata"]["empty_detour"] == 0.0
+    assert ds.manifest["metadata"]["empty_detour"] == 0.0 and ds.manifest["metadata"]["aim_detour"] == 0.0
     with pytest.raises(ValueError, match="detour=0.5, not 0.0.*--detour"):
         collect("sort_blocks", 2, out, workers=1, image_size=32, log=lambda m: None)
     with pytest.raises(ValueError, match="empty_detour=0.0, not 0.3.*--empty_detour"):
         collect("sort_blocks", 2, out, workers=1, image_size=32, detour=0.5, empty_detour=0.3, log=lambda m: None)
+    with pytest.raises(ValueError, match="aim_detour=0.0, not 0.4.*--aim_detour"):
+        collect("sort_blocks", 2, out, workers=1, image_size=32, detour=0.5, aim_detour=0.4, log=lambda m: None)
+    with pytest.raises(ValueError, match="--aim_detour is for sort_blocks"):
+        collect("push_buttons", 1, tmp_path / "pb", workers=1, image_size=32, aim_detour=0.3, log=lambda m: None)
     assert len(Dataset.open(out)) == 1

@@ -21,6 +21,13 @@ approach, with that probability and its own random stream, the detour also stops
 no block (one emptied earlier in the episode, or never filled), before or after the wrong block, or alone
 when that approach has no wrong-colour detour. Trained without them, the policy's time-outs hovered over the
 slot it had emptied last (RESULTS.md, 2026-12-23 fourth sitting): no demonstration showed the arm there.
+
+Aim detours (``aim_detour`` > 0, `sage_jax.collect --aim_detour`): on a grasp, with that probability and its own
+random stream, the descent's executed target first stops `AIM_DETOUR_MM` beside the block (any direction),
+`AIM_DETOUR_HEIGHT` above the table (the fingertips clear the block's top), waits 2-5 steps, moves over the
+block at that height, waits as long again, and comes down onto it, while the recorded actions go straight down and wait at the block, gripper open. The
+policy's own missed closes lie 25-37 mm off the block (RESULTS.md, 2026-12-24); near misses show a close made
+that far off (and the policy copies it), these show the same view corrected before any close.
 """
 
 from __future__ import annotations
@@ -29,6 +36,9 @@ import numpy as np
 
 from sage_jax.sim.experts.base import CLOSED, OPEN, WaypointExpert
 from sage_jax.sim.tasks import sort_blocks as sb
+
+AIM_DETOUR_MM = (25.0, 40.0)  # how far beside the block an aim detour stops (uniform)
+AIM_DETOUR_HEIGHT = (0.05, 0.07)  # the TCP's height there (m; the block's top is at 2 * HALF = 0.04)
 
 
 class SortBlocksExpert(WaypointExpert):
@@ -39,6 +49,7 @@ class SortBlocksExpert(WaypointExpert):
         super().reset()
         self.detour_rng = np.random.default_rng([self.seed, self.env.seed or 0, 0xDE7])
         self.empty_rng = np.random.default_rng([self.seed, self.env.seed or 0, 0xE57])
+        self.aim_rng = np.random.default_rng([self.seed, self.env.seed or 0, 0xA13])
 
     def plan(self) -> None:
         task = self.env.task
@@ -91,9 +102,22 @@ class SortBlocksExpert(WaypointExpert):
             wp.tag = "detour"
         self.go(np.r_[xy, hover], OPEN, 0.08)
         self.go(np.r_[xy, sb.HALF + float(self.rng.uniform(-0.003, 0.004))], OPEN, 0.09)
+        if self.aim_detour and self.aim_rng.random() < self.aim_detour:
+            self._aim_detour(self.queue[-1], self.queue[-2].pos, xy)
         self.go(self.queue[-1].pos, CLOSED, 0.05, pause=int(self.rng.integers(3, 6)), tag="grasp")
         self.go(np.r_[xy, hover + 0.02], CLOSED, 0.1)
         self._to_bin()
+
+    def _aim_detour(self, wp, start, xy) -> None:
+        """Make the descent ``wp`` (from ``start``) an aim detour: a stop beside the block at ``xy``."""
+        angle = self.aim_rng.uniform(0, 2 * np.pi)
+        off = self.aim_rng.uniform(*AIM_DETOUR_MM) / 1000.0
+        height = self.aim_rng.uniform(*AIM_DETOUR_HEIGHT)
+        # beside the block, then over it at the same height (the fingertips stay above its top), then down
+        stops = np.stack([np.r_[xy + off * np.array([np.cos(angle), np.sin(angle)]), height], np.r_[xy, height]])
+        wp.detour, wp.detour_hold = stops, int(self.aim_rng.integers(2, 6))
+        wp.pause += self.detour_steps(start, wp.pos, stops, wp.detour_hold, wp.speed)
+        wp.tag = "aim_detour"
 
     def empty_slots(self) -> list[np.ndarray]:
         """The rack's slot centres (xy) with no block on the table within 3 cm (none off the rack layouts)."""
