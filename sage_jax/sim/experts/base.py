@@ -34,11 +34,11 @@ class Waypoint:
     pause: int = 0  # control steps to hold after arriving
     tag: str = ""  # e.g. "grasp" (the close command), logged in expert.events
     carries: bool = False  # the segment moves a held object: if nothing is held at its start, plan anew
-    # a detour (`SortBlocksExpert`'s wrong-colour approach): from the segment's start the executed TCP target
-    # goes to each stop of ``detour`` (xyz [3] or stops [k, 3]) in turn, waits ``detour_hold`` steps at each
-    # and comes back to the plan, at the segment's speed, while the recorded actions follow the plan (DART's
-    # labelling: the dataset holds the way back, not the detour). The segment's pause must cover the detour's
-    # extra time (`detour_steps`).
+    # a detour (`SortBlocksExpert`'s wrong-colour approach, or its aim detour beside the block): from the
+    # segment's start the executed TCP target goes to each stop of ``detour`` (xyz [3] or stops [k, 3]) in turn,
+    # waits ``detour_hold`` steps at each and comes back to the plan, at the segment's speed, while the recorded
+    # actions follow the plan (DART's labelling: the dataset holds the way back, not the detour). The segment's
+    # pause must cover the detour's extra time (`detour_steps`).
     detour: np.ndarray | None = None
     detour_hold: int = 0
 

@@ -25,9 +25,10 @@ slot it had emptied last (RESULTS.md, 2026-12-23 fourth sitting): no demonstrati
 Aim detours (``aim_detour`` > 0, `sage_jax.collect --aim_detour`): on a grasp, with that probability and its own
 random stream, the descent's executed target first stops `AIM_DETOUR_MM` beside the block (any direction),
 `AIM_DETOUR_HEIGHT` above the table (the fingertips clear the block's top), waits 2-5 steps, moves over the
-block at that height, waits as long again, and comes down onto it, while the recorded actions go straight down and wait at the block, gripper open. The
-policy's own missed closes lie 25-37 mm off the block (RESULTS.md, 2026-12-24); near misses show a close made
-that far off (and the policy copies it), these show the same view corrected before any close.
+block at that height, waits as long again, and comes down onto it, while the recorded actions go straight down
+and wait at the block, gripper open. The policy's own missed closes lie a median 25-37 mm off the block
+(RESULTS.md, 2026-12-24); near misses show a close made that far off (and the policy copies it), these show
+the same view corrected before any close.
 """
 
 from __future__ import annotations
