@@ -38,7 +38,8 @@ DETOUR=${DETOUR-0.8}
 # going to the right block (sage_jax.collect --empty_detour; 0 = none; only sort_blocks)
 EMPTY_DETOUR=${EMPTY_DETOUR-0}
 # probability per sort_blocks grasp that the descent first stops beside the block, above its top, then over it,
-# the recorded actions going straight down (sage_jax.collect --aim_detour; 0 = none; only sort_blocks)
+# the recorded actions going straight down (sage_jax.collect --aim_detour; 0 = none; only sort_blocks; 0.5 left the
+# policy's missed closes as many and as far off, and made more grasps of unseen colours: RESULTS.md, 2026-12-24)
 AIM_DETOUR=${AIM_DETOUR-0}
 # task:variant names to collect the demonstrations from instead of the standard task (evaluation stays on
 # the standard and distracting variants), e.g. TRAIN_VARIANTS=push_buttons:clutter
