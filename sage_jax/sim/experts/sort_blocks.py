@@ -28,7 +28,9 @@ random stream, the descent's executed target first stops `AIM_DETOUR_MM` beside 
 block at that height, waits as long again, and comes down onto it, while the recorded actions go straight down
 and wait at the block, gripper open. The policy's own missed closes lie a median 25-37 mm off the block
 (RESULTS.md, 2026-12-24); near misses show a close made that far off (and the policy copies it), these show
-the same view corrected before any close.
+the same view corrected before any close. Trained with them on half the grasps (and the near misses kept),
+the policy missed as many closes as far off and grasped more yellow blocks (RESULTS.md, 2026-12-24 tenth
+sitting), so they are off by default.
 """
 
 from __future__ import annotations
