@@ -41,6 +41,10 @@ EMPTY_DETOUR=${EMPTY_DETOUR-0}
 # the recorded actions going straight down (sage_jax.collect --aim_detour; 0 = none; only sort_blocks; 0.5 left the
 # policy's missed closes as many and as far off, and made more grasps of unseen colours: RESULTS.md, 2026-12-24)
 AIM_DETOUR=${AIM_DETOUR-0}
+# probability per sort_blocks grasp (where no aim detour was drawn) that the descent first stops at grasp height
+# beside the block and slides over it, gripper open, the recorded actions going straight down
+# (sage_jax.collect --low_aim_detour; 0 = none; only sort_blocks)
+LOW_AIM_DETOUR=${LOW_AIM_DETOUR-0}
 # task:variant names to collect the demonstrations from instead of the standard task (evaluation stays on
 # the standard and distracting variants), e.g. TRAIN_VARIANTS=push_buttons:clutter
 TRAIN_VARIANTS=${TRAIN_VARIANTS-push_buttons:clutter sort_blocks:clutter}
@@ -81,13 +85,14 @@ for task in $TASKS; do
   detour=$([ "$task" = sort_blocks ] && echo "$DETOUR" || echo 0)
   empty_detour=$([ "$task" = sort_blocks ] && echo "$EMPTY_DETOUR" || echo 0)
   aim_detour=$([ "$task" = sort_blocks ] && echo "$AIM_DETOUR" || echo 0)
+  low_aim_detour=$([ "$task" = sort_blocks ] && echo "$LOW_AIM_DETOUR" || echo 0)
   # the endless variants (sage_jax.sim.registry.ENDLESS_VARIANTS) take PLACEMENTS, the others 0
   placements=$($PY -c "import sys; from sage_jax.sim.registry import is_endless, parse_task
 print($PLACEMENTS if is_endless(*parse_task(sys.argv[1])) else 0)" "$source_task") || exit 1
   say "$task: dataset ($EPISODES episodes of $source_task) -> $data"
   $PY -m sage_jax.collect --task "$source_task" --episodes "$EPISODES" --image_size "$IMAGE_SIZE" \
     --perturb "$PERTURB" --near_miss "$NEAR_MISS" --detour "$detour" --empty_detour "$empty_detour" \
-    --aim_detour "$aim_detour" --placements "$placements" --out "$data"
+    --aim_detour "$aim_detour" --low_aim_detour "$low_aim_detour" --placements "$placements" --out "$data"
   for method in $METHODS; do
     run="$OUT/runs/${task}_$method"
     flag=$([ "$method" = dp ] && echo "--config.model.use_state=False" || echo "")

@@ -38,6 +38,10 @@ _EMPTY_DETOUR = flags.DEFINE_float("empty_detour", 0.0, "sort_blocks: probabilit
 _AIM_DETOUR = flags.DEFINE_float("aim_detour", 0.0, "sort_blocks: probability per grasp that the descent first "
                                  "stops 25-40 mm beside the block, above its top, then over it, recorded actions "
                                  "going straight down to it (sage_jax.sim.experts.sort_blocks); 0 = none")
+_LOW_AIM_DETOUR = flags.DEFINE_float("low_aim_detour", 0.0, "sort_blocks: probability per grasp (where no aim "
+                                     "detour was drawn) that the descent first stops at grasp height 25-40 mm "
+                                     "beside the block, between the open jaws' line, and slides over it, recorded "
+                                     "actions going straight down (sage_jax.sim.experts.sort_blocks); 0 = none")
 _PLACEMENTS = flags.DEFINE_integer("placements", 0, f"the endless variants ({', '.join(endless_names())}): "
                                   "end each episode after "
                                   "this many placements (e.g. 6: past the 4th the demonstrations show the stage "
@@ -56,7 +60,7 @@ def main(argv) -> None:
                           image_size=_IMAGE_SIZE.value, boundary=_BOUNDARY.value, seed=_SEED.value,
                           perturb=_PERTURB.value, near_miss=_NEAR_MISS.value, detour=_DETOUR.value,
                           placements=_PLACEMENTS.value, empty_detour=_EMPTY_DETOUR.value,
-                          aim_detour=_AIM_DETOUR.value)
+                          aim_detour=_AIM_DETOUR.value, low_aim_detour=_LOW_AIM_DETOUR.value)
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         sys.exit(2)

@@ -154,6 +154,62 @@ def test_aim_detours_stop_beside_the_block_then_over_it_while_the_recorded_desce
         env.close()
 
 
+def test_low_aim_detours_come_down_beside_the_block_between_the_jaws_line_and_slide_over_it_undisturbed():
+    from sage_jax.sim.experts.sort_blocks import LOW_AIM_DETOUR_ACROSS_MM, LOW_AIM_DETOUR_MM
+
+    env = make_env("sort_blocks", image_size=32)
+    try:
+        env.reset(seed=4)
+        expert = make_expert(env, seed=4)
+        expert.low_aim_detour = 1.0
+        rows = []  # recorded action, executed action, the segment's planned target, TCP, fingertip xy, blocks' xy
+        blocks = list(env.task.table_blocks())
+        for _ in range(700):
+            a = expert.act()
+            executed = a.copy()
+            executed[:3] += expert.executed_offset
+            fingers = [env.data.body(f"{n}_body").xpos[:2].copy() for n in ("finger_left", "finger_right")]
+            rows.append((a, executed, expert.queue[0].pos.copy() if expert.queue else None,
+                         env.tcp_matrix()[:3, 3].copy(), fingers, {b: env.body_pos(b)[:2] for b in blocks}))
+            if env.step(executed).done:
+                break
+        assert env.task.completed == 4 and not env.task.failed
+        starts = [s for tag, s in expert.events if tag == "low_aim_detour"]
+        closes = [s for tag, s in expert.events if tag == "grasp"]
+        assert len(starts) == len(closes) == 4 and all(s < c for s, c in zip(starts, closes))
+        assert not [s for tag, s in expert.events if tag == "aim_detour"]
+        held = [c for c in env.grasp_checks if c["held"] is not None]
+        assert len(held) == 4 and all(c["step"] - close <= 2 for c, close in zip(held, closes))
+        assert all(np.linalg.norm(c["offset_mm"][:2]) < 12 for c in held)  # each close came down on its block
+        for s, close in zip(starts, closes):
+            plan = rows[s][2]  # the descent's target: the block (within its aim jitter), at grasp height
+            seg = rows[s:close]
+            executed = np.stack([r[1][:3] for r in seg])
+            # the executed target's farthest point off the block: at grasp height, 25-40 mm off along the
+            # fingers' faces and at most 12 mm along the jaws' line (the line between the two fingers)
+            far = executed[int(np.argmax(np.linalg.norm(executed[:, :2] - plan[:2], axis=1)))]
+            assert abs(far[2] - plan[2]) < 0.002  # (the executed target carries the action noise)
+            left, right = seg[0][4]
+            jaws = (left - right) / np.linalg.norm(left - right)
+            d = far[:2] - plan[:2]
+            across = 1000 * abs(d @ jaws)
+            along = 1000 * np.sqrt(max(d @ d - (d @ jaws) ** 2, 0.0))
+            assert across <= LOW_AIM_DETOUR_ACROSS_MM + 3 and LOW_AIM_DETOUR_MM[0] - 3 <= along <= LOW_AIM_DETOUR_MM[1] + 3
+            # the arm really got there at grasp height (within 8 mm), and the block did not move meanwhile
+            tcp = np.stack([r[3] for r in seg])
+            near_far = np.linalg.norm(tcp - far, axis=1)
+            assert near_far.min() < 0.008 and tcp[int(np.argmin(near_far)), 2] < 0.03
+            block = min(blocks, key=lambda b: np.linalg.norm(seg[0][5][b] - plan[:2]))
+            moved = max(np.linalg.norm(r[5][block] - seg[0][5][block]) for r in seg)
+            assert moved < 0.002
+            # the recorded actions go straight down to the block, gripper open, never to the stop beside it
+            recorded = np.stack([r[0] for r in seg])
+            assert np.linalg.norm(recorded[:, :2] - plan[:2], axis=1).max() < 0.008
+            assert np.all(recorded[:, 6] > 0.08)
+    finally:
+        env.close()
+
+
 def test_rate_zero_changes_nothing_and_other_experts_refuse_detours():
     env = make_env("sort_blocks", image_size=32)
     try:
@@ -166,6 +222,9 @@ def test_rate_zero_changes_nothing_and_other_experts_refuse_detours():
         assert some["info"]["success"] and some["info"]["detours"] >= 1 and some["info"]["disturbed_frames"] > 0
         aimed = expert_episode(env, make_expert(env, seed=5), 5, aim_detour=0.5)
         assert aimed["info"]["success"] and aimed["info"]["aim_detours"] >= 1 and aimed["info"]["detours"] == 0
+        low = expert_episode(env, make_expert(env, seed=5), 5, low_aim_detour=0.5)
+        assert low["info"]["success"] and low["info"]["low_aim_detours"] >= 1 and low["info"]["aim_detours"] == 0
+        assert zero["info"]["low_aim_detours"] == 0
         with pytest.raises(ValueError, match="aim_detour=2.0: expected a probability"):
             expert_episode(env, make_expert(env, seed=5), 5, aim_detour=2.0)
         with pytest.raises(ValueError, match="probability per approach"):
@@ -182,6 +241,8 @@ def test_rate_zero_changes_nothing_and_other_experts_refuse_detours():
             expert_episode(env, make_expert(env, seed=0), 0, empty_detour=0.2)
         with pytest.raises(ValueError, match="flag --aim_detour is for sort_blocks"):
             expert_episode(env, make_expert(env, seed=0), 0, aim_detour=0.2)
+        with pytest.raises(ValueError, match="flag --low_aim_detour is for sort_blocks"):
+            expert_episode(env, make_expert(env, seed=0), 0, low_aim_detour=0.2)
     finally:
         env.close()
 
@@ -203,4 +264,6 @@ def test_collect_records_the_detour_rate_and_keeps_it(tmp_path):
         collect("sort_blocks", 2, out, workers=1, image_size=32, detour=0.5, aim_detour=0.4, log=lambda m: None)
     with pytest.raises(ValueError, match="--aim_detour is for sort_blocks"):
         collect("push_buttons", 1, tmp_path / "pb", workers=1, image_size=32, aim_detour=0.3, log=lambda m: None)
+    with pytest.raises(ValueError, match="low_aim_detour=0.0, not 0.4.*--low_aim_detour"):
+        collect("sort_blocks", 2, out, workers=1, image_size=32, detour=0.5, low_aim_detour=0.4, log=lambda m: None)
     assert len(Dataset.open(out)) == 1

@@ -19,7 +19,7 @@ def check_detour(detour: float, expert, task: str, name: str = "detour") -> None
 
 def expert_episode(env, expert, seed: int, max_steps: int | None = None, scene_seed: int | None = None,
                    perturb: float = 0.0, near_miss: float = 0.0, detour: float = 0.0,
-                   empty_detour: float = 0.0, aim_detour: float = 0.0) -> dict:
+                   empty_detour: float = 0.0, aim_detour: float = 0.0, low_aim_detour: float = 0.0) -> dict:
     """Frames, proprio, actions and per-frame stage labels of one expert episode.
 
     Frame t holds the observation at time t, the action the expert took from it, and the
@@ -36,13 +36,18 @@ def expert_episode(env, expert, seed: int, max_steps: int | None = None, scene_s
     the approach has no wrong-colour detour; `experts.sort_blocks`; sort_blocks only). 0 = none.
     aim_detour: probability per grasp that the descent first stops beside the block and then comes over it, the
     recorded actions going straight down to it (`experts.sort_blocks`; sort_blocks only). 0 = none.
+    low_aim_detour: probability per grasp (where no aim detour was drawn) that the descent first stops at grasp
+    height beside the block and slides over it, gripper open, the recorded actions going straight down to it
+    (`experts.sort_blocks`; sort_blocks only). 0 = none.
     """
     check_detour(detour, expert, env.spec.task)
     check_detour(empty_detour, expert, env.spec.task, "empty_detour")
     check_detour(aim_detour, expert, env.spec.task, "aim_detour")
+    check_detour(low_aim_detour, expert, env.spec.task, "low_aim_detour")
     expert.detour = float(detour)
     expert.empty_detour = float(empty_detour)
     expert.aim_detour = float(aim_detour)
+    expert.low_aim_detour = float(low_aim_detour)
     obs = env.reset(seed=seed if scene_seed is None else scene_seed)
     max_steps = max_steps or env.task.max_steps
     disturb = ActionPerturbation(perturb, seed)
@@ -79,5 +84,7 @@ def expert_episode(env, expert, seed: int, max_steps: int | None = None, scene_s
                  "disturbed_frames": int(disturbed), "near_miss": float(near_miss),
                  "near_misses": int(miss.misses), "detour": float(detour), "empty_detour": float(empty_detour),
                  "detours": sum(tag == "detour" for tag, _ in expert.events), "aim_detour": float(aim_detour),
-                 "aim_detours": sum(tag == "aim_detour" for tag, _ in expert.events)},
+                 "aim_detours": sum(tag == "aim_detour" for tag, _ in expert.events),
+                 "low_aim_detour": float(low_aim_detour),
+                 "low_aim_detours": sum(tag == "low_aim_detour" for tag, _ in expert.events)},
     }

@@ -31,6 +31,15 @@ and wait at the block, gripper open. The policy's own missed closes lie a median
 the same view corrected before any close. Trained with them on half the grasps (and the near misses kept),
 the policy missed as many closes as far off and grasped more yellow blocks (RESULTS.md, 2026-12-24 tenth
 sitting), so they are off by default.
+
+Low aim detours (``low_aim_detour`` > 0, `sage_jax.collect --low_aim_detour`): as an aim detour, with that
+probability and its own random stream, but the descent's executed target comes down to grasp height
+`LOW_AIM_DETOUR_MM` beside the block, across the open jaws' line (along the fingers' faces, so the fingers come
+down on either side of the block's line and not onto it; up to `LOW_AIM_DETOUR_ACROSS_MM` along the jaws),
+waits 2-5 steps there and slides over the block with the gripper open, while the recorded actions go straight
+down and wait at the block. This is the view of a near miss (`sage_jax.sim.perturb.NearMiss`: a close made
+30-40 mm off at grasp height) corrected before the close, for use in place of the closing near misses. A grasp
+draws both kinds; a low one only where the other was not drawn.
 """
 
 from __future__ import annotations
@@ -42,6 +51,8 @@ from sage_jax.sim.tasks import sort_blocks as sb
 
 AIM_DETOUR_MM = (25.0, 40.0)  # how far beside the block an aim detour stops (uniform)
 AIM_DETOUR_HEIGHT = (0.05, 0.07)  # the TCP's height there (m; the block's top is at 2 * HALF = 0.04)
+LOW_AIM_DETOUR_MM = (25.0, 40.0)  # how far a low aim detour stops off the block along the fingers' faces
+LOW_AIM_DETOUR_ACROSS_MM = 12.0  # and at most this far along the jaws' line (uniform either way)
 
 
 class SortBlocksExpert(WaypointExpert):
@@ -53,6 +64,7 @@ class SortBlocksExpert(WaypointExpert):
         self.detour_rng = np.random.default_rng([self.seed, self.env.seed or 0, 0xDE7])
         self.empty_rng = np.random.default_rng([self.seed, self.env.seed or 0, 0xE57])
         self.aim_rng = np.random.default_rng([self.seed, self.env.seed or 0, 0xA13])
+        self.low_aim_rng = np.random.default_rng([self.seed, self.env.seed or 0, 0xA14])
 
     def plan(self) -> None:
         task = self.env.task
@@ -105,8 +117,12 @@ class SortBlocksExpert(WaypointExpert):
             wp.tag = "detour"
         self.go(np.r_[xy, hover], OPEN, 0.08)
         self.go(np.r_[xy, sb.HALF + float(self.rng.uniform(-0.003, 0.004))], OPEN, 0.09)
-        if self.aim_detour and self.aim_rng.random() < self.aim_detour:
+        high = bool(self.aim_detour) and self.aim_rng.random() < self.aim_detour
+        low = bool(self.low_aim_detour) and self.low_aim_rng.random() < self.low_aim_detour
+        if high:
             self._aim_detour(self.queue[-1], self.queue[-2].pos, xy)
+        elif low:
+            self._low_aim_detour(self.queue[-1], self.queue[-2].pos, xy, yaw)
         self.go(self.queue[-1].pos, CLOSED, 0.05, pause=int(self.rng.integers(3, 6)), tag="grasp")
         self.go(np.r_[xy, hover + 0.02], CLOSED, 0.1)
         self._to_bin()
@@ -121,6 +137,18 @@ class SortBlocksExpert(WaypointExpert):
         wp.detour, wp.detour_hold = stops, int(self.aim_rng.integers(2, 6))
         wp.pause += self.detour_steps(start, wp.pos, stops, wp.detour_hold, wp.speed)
         wp.tag = "aim_detour"
+
+    def _low_aim_detour(self, wp, start, xy, yaw: float) -> None:
+        """Make the descent ``wp`` (from ``start``) a low aim detour: a stop at grasp height beside the block at
+        ``xy``, off along the fingers' faces (the tool's y axis at ``yaw``, `base.rot_z(yaw) @ R_DOWN`)."""
+        along = np.array([np.cos(yaw), np.sin(yaw)])  # the fingers' faces: flange y in the base frame
+        jaws = np.array([-np.sin(yaw), np.cos(yaw)])  # the jaws' line: flange x, the fingers' slide axis
+        off = self.low_aim_rng.uniform(*LOW_AIM_DETOUR_MM) * self.low_aim_rng.choice([-1.0, 1.0])
+        across = self.low_aim_rng.uniform(-LOW_AIM_DETOUR_ACROSS_MM, LOW_AIM_DETOUR_ACROSS_MM)
+        stop = np.r_[xy + (off * along + across * jaws) / 1000.0, wp.pos[2]]
+        wp.detour, wp.detour_hold = stop, int(self.low_aim_rng.integers(2, 6))
+        wp.pause += self.detour_steps(start, wp.pos, stop, wp.detour_hold, wp.speed)
+        wp.tag = "low_aim_detour"
 
     def empty_slots(self) -> list[np.ndarray]:
         """The rack's slot centres (xy) with no block on the table within 3 cm (none off the rack layouts)."""
