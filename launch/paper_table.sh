@@ -43,7 +43,8 @@ EMPTY_DETOUR=${EMPTY_DETOUR-0}
 AIM_DETOUR=${AIM_DETOUR-0}
 # probability per sort_blocks grasp (where no aim detour was drawn) that the descent first stops at grasp height
 # beside the block and slides over it, gripper open, the recorded actions going straight down
-# (sage_jax.collect --low_aim_detour; 0 = none; only sort_blocks)
+# (sage_jax.collect --low_aim_detour; 0 = none; only sort_blocks; 0.3 beside the near misses left the missed
+# closes as many and as far off and the endless trials timing out more: RESULTS.md, 2026-12-25)
 LOW_AIM_DETOUR=${LOW_AIM_DETOUR-0}
 # task:variant names to collect the demonstrations from instead of the standard task (evaluation stays on
 # the standard and distracting variants), e.g. TRAIN_VARIANTS=push_buttons:clutter

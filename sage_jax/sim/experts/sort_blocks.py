@@ -39,7 +39,9 @@ down on either side of the block's line and not onto it; up to `LOW_AIM_DETOUR_A
 waits 2-5 steps there and slides over the block with the gripper open, while the recorded actions go straight
 down and wait at the block. This is the view of a near miss (`sage_jax.sim.perturb.NearMiss`: a close made
 30-40 mm off at grasp height) corrected before the close, for use in place of the closing near misses. A grasp
-draws both kinds; a low one only where the other was not drawn.
+draws both kinds; a low one only where the other was not drawn. Trained with them on 3 grasps in 10 (the
+near misses kept), the policy missed as many closes as far off (median 26 mm) and grasped no block of an
+unseen colour, and its endless trials timed out more (RESULTS.md, 2026-12-25), so they are off by default.
 """
 
 from __future__ import annotations
