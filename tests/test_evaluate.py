@@ -166,6 +166,24 @@ def test_trial_trace_reports_where_the_policy_went():
     assert all(c["decided"]["block"] == c["held"] and c["decided"]["step"] >= c["step"] for c in closes)
     assert all(np.hypot(*c["decided"]["offset_mm"][:2]) < 22 for c in closes)
     assert all(np.hypot(*c["aimed_mm"][:2]) < 12 for c in closes)  # the expert aims at the centre (+- 7 mm)
+    # a grasp event carries the step of the decision that made it (both counted before SimEnv.step's increment)
+    grasp_steps = [at for kind, _, at in row["events"] if kind == "grasp"]
+    assert grasp_steps == [c["decided"]["step"] for c in closes]
+
+
+def test_trial_trace_gives_a_grasp_to_the_close_whose_steps_it_happened_in():
+    """A grasp made in the very step of the next close command is that close's, not the previous one's."""
+    from sage_jax.sim.trial_trace import attribute_closes
+
+    closes = [{"step": 10}, {"step": 20}, {"step": 30}]
+    checks = [{"step": 12, "object": "red_0", "offset_mm": [25.0, 0.0, 0.0]},  # the first close: a miss
+              {"step": 20, "object": "red_0", "offset_mm": [4.0, 1.0, 0.0]}]  # the second, in its first step
+    out = attribute_closes(closes, [(20, "red_0")], checks, steps=40)
+    assert [c["held"] for c in out] == [None, "red_0", None]
+    assert out[0]["decided"]["step"] == 12 and out[1]["decided"]["step"] == 20 and "decided" not in out[2]
+    # the last close owns the steps to the trial's end, not past it
+    out = attribute_closes([{"step": 10}], [(39, "blue_1"), (40, "red_1")], [], steps=40)
+    assert out[0]["held"] == "blue_1"
 
 
 def test_evaluate_overrides_guidance_and_denoising_steps(tmp_path):

@@ -42,6 +42,23 @@ def _close_attempt(env, step: int, action) -> dict:
             "aimed_mm": (aimed * 1000).round(1).tolist(), "yaw_off_deg": round(float(np.degrees(off)), 1)}
 
 
+def attribute_closes(closes: list[dict], grasps: list[tuple[int, str]], checks: list[dict],
+                     steps: int) -> list[dict]:
+    """Give each close (``closes``, in order, each with the control step of its command) the grasp it held
+    (``grasps``: (step, block) of the task's grasp events) and the decision its jaws met (``checks``:
+    `SimEnv.grasp_checks`). Events and decisions carry the index of the control step whose action they
+    happened in (`SimEnv.step` counts after the physics), so a close owns those from its own step up to, not
+    including, the next close's step (``steps``, the trial's length, for the last). Returns ``closes``."""
+    for i, c in enumerate(closes):
+        until = closes[i + 1]["step"] if i + 1 < len(closes) else steps
+        c["held"] = next((w for at, w in grasps if c["step"] <= at < until), None)
+        decided = [g for g in checks if c["step"] <= g["step"] < until]
+        if decided:
+            c["decided"] = {"step": decided[0]["step"], "block": decided[0]["object"],
+                            "offset_mm": decided[0]["offset_mm"]}
+    return closes
+
+
 def trace(env, policy, seed: int, steps_per_chunk: int | None = None) -> dict:
     """One trial of ``policy`` on scene ``seed`` of ``env``, traced (``steps_per_chunk`` as in `evaluate`)."""
     from sage_jax.sim.evaluate_lib import run_trial
@@ -74,14 +91,7 @@ def trace(env, policy, seed: int, steps_per_chunk: int | None = None) -> dict:
     row.update(lowest_height_m=float(tcps[:, 2].min()), final_tcp=tcps[-1].round(4).tolist())
     if sorting:
         grasps = [(int(at), str(what)) for kind, what, at in env.task.events if kind == "grasp"]
-        for i, c in enumerate(closes):
-            until = closes[i + 1]["step"] if i + 1 < len(closes) else len(tcps)
-            c["held"] = next((w for at, w in grasps if c["step"] <= at <= until), None)
-            decided = [g for g in env.grasp_checks if c["step"] <= g["step"] < until]
-            if decided:
-                c["decided"] = {"step": decided[0]["step"], "block": decided[0]["object"],
-                                "offset_mm": decided[0]["offset_mm"]}
-        row["closes"] = closes
+        row["closes"] = attribute_closes(closes, grasps, env.grasp_checks, len(tcps))
     if env.task.name != "push_buttons":
         return row
     first = env.task.positions[pb.ORDER[0]]
