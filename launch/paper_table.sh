@@ -46,6 +46,9 @@ AIM_DETOUR=${AIM_DETOUR-0}
 # (sage_jax.collect --low_aim_detour; 0 = none; only sort_blocks; 0.3 beside the near misses left the missed
 # closes as many and as far off and the endless trials timing out more: RESULTS.md, 2026-12-25)
 LOW_AIM_DETOUR=${LOW_AIM_DETOUR-0}
+# probability per sort_blocks grasp that the descent stops over the block, 55-70 mm above the table, for 4-8
+# steps before it goes down, executed and recorded alike (sage_jax.collect --pregrasp_pause; 0 = none)
+PREGRASP_PAUSE=${PREGRASP_PAUSE-0}
 # task:variant names to collect the demonstrations from instead of the standard task (evaluation stays on
 # the standard and distracting variants), e.g. TRAIN_VARIANTS=push_buttons:clutter
 TRAIN_VARIANTS=${TRAIN_VARIANTS-push_buttons:clutter sort_blocks:clutter}
@@ -87,13 +90,15 @@ for task in $TASKS; do
   empty_detour=$([ "$task" = sort_blocks ] && echo "$EMPTY_DETOUR" || echo 0)
   aim_detour=$([ "$task" = sort_blocks ] && echo "$AIM_DETOUR" || echo 0)
   low_aim_detour=$([ "$task" = sort_blocks ] && echo "$LOW_AIM_DETOUR" || echo 0)
+  pregrasp_pause=$([ "$task" = sort_blocks ] && echo "$PREGRASP_PAUSE" || echo 0)
   # the endless variants (sage_jax.sim.registry.ENDLESS_VARIANTS) take PLACEMENTS, the others 0
   placements=$($PY -c "import sys; from sage_jax.sim.registry import is_endless, parse_task
 print($PLACEMENTS if is_endless(*parse_task(sys.argv[1])) else 0)" "$source_task") || exit 1
   say "$task: dataset ($EPISODES episodes of $source_task) -> $data"
   $PY -m sage_jax.collect --task "$source_task" --episodes "$EPISODES" --image_size "$IMAGE_SIZE" \
     --perturb "$PERTURB" --near_miss "$NEAR_MISS" --detour "$detour" --empty_detour "$empty_detour" \
-    --aim_detour "$aim_detour" --low_aim_detour "$low_aim_detour" --placements "$placements" --out "$data"
+    --aim_detour "$aim_detour" --low_aim_detour "$low_aim_detour" \
+    --pregrasp_pause "$pregrasp_pause" --placements "$placements" --out "$data"
   for method in $METHODS; do
     run="$OUT/runs/${task}_$method"
     flag=$([ "$method" = dp ] && echo "--config.model.use_state=False" || echo "")

@@ -42,6 +42,10 @@ _LOW_AIM_DETOUR = flags.DEFINE_float("low_aim_detour", 0.0, "sort_blocks: probab
                                      "detour was drawn) that the descent first stops at grasp height 25-40 mm "
                                      "beside the block, between the open jaws' line, and slides over it, recorded "
                                      "actions going straight down (sage_jax.sim.experts.sort_blocks); 0 = none")
+_PREGRASP_PAUSE = flags.DEFINE_float("pregrasp_pause", 0.0, "sort_blocks: probability per grasp that the "
+                                     "descent stops over the block 55-70 mm above the table for 4-8 steps "
+                                     "before it goes down, executed and recorded alike "
+                                     "(sage_jax.sim.experts.sort_blocks); 0 = none")
 _PLACEMENTS = flags.DEFINE_integer("placements", 0, f"the endless variants ({', '.join(endless_names())}): "
                                   "end each episode after "
                                   "this many placements (e.g. 6: past the 4th the demonstrations show the stage "
@@ -60,7 +64,8 @@ def main(argv) -> None:
                           image_size=_IMAGE_SIZE.value, boundary=_BOUNDARY.value, seed=_SEED.value,
                           perturb=_PERTURB.value, near_miss=_NEAR_MISS.value, detour=_DETOUR.value,
                           placements=_PLACEMENTS.value, empty_detour=_EMPTY_DETOUR.value,
-                          aim_detour=_AIM_DETOUR.value, low_aim_detour=_LOW_AIM_DETOUR.value)
+                          aim_detour=_AIM_DETOUR.value, low_aim_detour=_LOW_AIM_DETOUR.value,
+                          pregrasp_pause=_PREGRASP_PAUSE.value)
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         sys.exit(2)

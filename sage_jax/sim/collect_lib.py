@@ -41,6 +41,7 @@ class DemoSettings:
     empty_detour: float = 0.0
     aim_detour: float = 0.0
     low_aim_detour: float = 0.0
+    pregrasp_pause: float = 0.0
     placements: int = 0
 
     def __post_init__(self):
@@ -128,7 +129,8 @@ def _open_or_create(out: Path, task: str, variant, image_size: int, boundary: st
 def collect(task: str, episodes: int, out, workers: int = 2, image_size: int = 96,
             boundary: str = "post_placement", seed: int = 0, perturb: float = 0.0, near_miss: float = 0.0,
             detour: float = 0.0, placements: int = 0, empty_detour: float = 0.0, aim_detour: float = 0.0,
-            low_aim_detour: float = 0.0, log: Callable[[str], None] | None = None) -> dict:
+            low_aim_detour: float = 0.0, pregrasp_pause: float = 0.0,
+            log: Callable[[str], None] | None = None) -> dict:
     """Collect (or continue collecting) ``episodes`` expert episodes of ``task[:variant]`` into ``out``.
 
     perturb: scale in metres of the disturbances of the executed TCP targets (`sage_jax.sim.perturb`);
@@ -144,6 +146,8 @@ def collect(task: str, episodes: int, out, workers: int = 2, image_size: int = 9
     low_aim_detour: probability per grasp (where no aim detour was drawn) that the descent first stops at grasp
     height beside the block and slides over it with the gripper open, the recorded actions going straight down
     (sort_blocks only). 0 = none.
+    pregrasp_pause: probability per grasp that the descent stops over the block at a pre-grasp height and
+    waits there before it goes down, executed and recorded alike (sort_blocks only). 0 = none.
     placements: endless variants (`sage_jax.sim.registry.ENDLESS_VARIANTS`): end each episode after this
     many placements, so that the demonstrations show the stage wrapping from the last stage to the first;
     0 = the protocol's goal (50).
@@ -165,6 +169,7 @@ def collect(task: str, episodes: int, out, workers: int = 2, image_size: int = 9
     check_detour(empty_detour, expert, name, "empty_detour")
     check_detour(aim_detour, expert, name, "aim_detour")
     check_detour(low_aim_detour, expert, name, "low_aim_detour")
+    check_detour(pregrasp_pause, expert, name, "pregrasp_pause")
     if placements:
         for_endless = f"flag --placements is for {' and '.join(endless_names())}"
         if not hasattr(probe.task, "set_goal"):
@@ -174,7 +179,8 @@ def collect(task: str, episodes: int, out, workers: int = 2, image_size: int = 9
         except ValueError as e:
             raise ValueError(f"{e} ({for_endless})") from None
     demo = DemoSettings(perturb=perturb, near_miss=near_miss, detour=detour, empty_detour=empty_detour,
-                        aim_detour=aim_detour, low_aim_detour=low_aim_detour, placements=placements)
+                        aim_detour=aim_detour, low_aim_detour=low_aim_detour,
+                        pregrasp_pause=pregrasp_pause, placements=placements)
     ds = _open_or_create(out, name, variant, image_size, boundary, seed, probe.spec, probe.task.version, demo)
     probe.close()
     start = len(ds)

@@ -13,13 +13,14 @@ def check_detour(detour: float, expert, task: str, name: str = "detour") -> None
     if not 0 <= detour <= 1:
         raise ValueError(f"{name}={detour}: expected a probability per approach in [0, 1] (0 = none)")
     if detour and not expert.supports_detour:
-        raise ValueError(f"{name}={detour}: the {task} expert makes no detours (only sort_blocks does; "
+        raise ValueError(f"{name}={detour}: the {task} expert has no such option (only sort_blocks has; "
                          f"flag --{name} is for sort_blocks)")
 
 
 def expert_episode(env, expert, seed: int, max_steps: int | None = None, scene_seed: int | None = None,
                    perturb: float = 0.0, near_miss: float = 0.0, detour: float = 0.0,
-                   empty_detour: float = 0.0, aim_detour: float = 0.0, low_aim_detour: float = 0.0) -> dict:
+                   empty_detour: float = 0.0, aim_detour: float = 0.0, low_aim_detour: float = 0.0,
+                   pregrasp_pause: float = 0.0) -> dict:
     """Frames, proprio, actions and per-frame stage labels of one expert episode.
 
     Frame t holds the observation at time t, the action the expert took from it, and the
@@ -39,15 +40,19 @@ def expert_episode(env, expert, seed: int, max_steps: int | None = None, scene_s
     low_aim_detour: probability per grasp (where no aim detour was drawn) that the descent first stops at grasp
     height beside the block and slides over it, gripper open, the recorded actions going straight down to it
     (`experts.sort_blocks`; sort_blocks only). 0 = none.
+    pregrasp_pause: probability per grasp that the descent stops over the block at a pre-grasp height and waits
+    there, executed and recorded alike (`experts.sort_blocks`; sort_blocks only). 0 = none.
     """
     check_detour(detour, expert, env.spec.task)
     check_detour(empty_detour, expert, env.spec.task, "empty_detour")
     check_detour(aim_detour, expert, env.spec.task, "aim_detour")
     check_detour(low_aim_detour, expert, env.spec.task, "low_aim_detour")
+    check_detour(pregrasp_pause, expert, env.spec.task, "pregrasp_pause")
     expert.detour = float(detour)
     expert.empty_detour = float(empty_detour)
     expert.aim_detour = float(aim_detour)
     expert.low_aim_detour = float(low_aim_detour)
+    expert.pregrasp_pause = float(pregrasp_pause)
     obs = env.reset(seed=seed if scene_seed is None else scene_seed)
     max_steps = max_steps or env.task.max_steps
     disturb = ActionPerturbation(perturb, seed)
@@ -86,5 +91,7 @@ def expert_episode(env, expert, seed: int, max_steps: int | None = None, scene_s
                  "detours": sum(tag == "detour" for tag, _ in expert.events), "aim_detour": float(aim_detour),
                  "aim_detours": sum(tag == "aim_detour" for tag, _ in expert.events),
                  "low_aim_detour": float(low_aim_detour),
-                 "low_aim_detours": sum(tag == "low_aim_detour" for tag, _ in expert.events)},
+                 "low_aim_detours": sum(tag == "low_aim_detour" for tag, _ in expert.events),
+                 "pregrasp_pause": float(pregrasp_pause),
+                 "pregrasp_pauses": sum(tag == "pregrasp_pause" for tag, _ in expert.events)},
     }

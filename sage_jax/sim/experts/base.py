@@ -52,6 +52,7 @@ class WaypointExpert:
     empty_detour = 0.0  # probability per approach of a detour stop over an empty place, where supported
     aim_detour = 0.0  # probability per grasp that the descent first stops beside the object, where supported
     low_aim_detour = 0.0  # the same, the stop at grasp height and the way over it a slide (where supported)
+    pregrasp_pause = 0.0  # probability per grasp of a stop over the object before the last descent (where supported)
 
     def __init__(self, env, seed: int = 0, boundary: str = "post_placement"):
         if boundary not in self.boundaries:

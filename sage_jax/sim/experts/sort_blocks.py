@@ -42,6 +42,13 @@ down and wait at the block. This is the view of a near miss (`sage_jax.sim.pertu
 draws both kinds; a low one only where the other was not drawn. Trained with them on 3 grasps in 10 (the
 near misses kept), the policy missed as many closes as far off (median 26 mm) and grasped no block of an
 unseen colour, and its endless trials timed out more (RESULTS.md, 2026-12-25), so they are off by default.
+
+Pre-grasp pauses (``pregrasp_pause`` > 0, `sage_jax.collect --pregrasp_pause`): on a grasp, with that
+probability and its own random stream, the descent stops over the block `PREGRASP_HEIGHT` above the table and
+waits `PREGRASP_HOLD` steps before it goes down, executed and recorded alike (a waypoint of the plan, not a
+detour). The policy's missed closes are the tail of its aim (held closes lie a median 10-11 mm off, missed ones
+just past the 22 mm rule; RESULTS.md, 2026-12-25). From the pre-grasp height the block fills more of the
+wrist view than from the hover height, and a chunk sampled during the wait aims the last descent from there.
 """
 
 from __future__ import annotations
@@ -55,6 +62,8 @@ AIM_DETOUR_MM = (25.0, 40.0)  # how far beside the block an aim detour stops (un
 AIM_DETOUR_HEIGHT = (0.05, 0.07)  # the TCP's height there (m; the block's top is at 2 * HALF = 0.04)
 LOW_AIM_DETOUR_MM = (25.0, 40.0)  # how far a low aim detour stops off the block along the fingers' faces
 LOW_AIM_DETOUR_ACROSS_MM = 12.0  # and at most this far along the jaws' line (uniform either way)
+PREGRASP_HEIGHT = (0.055, 0.07)  # the TCP's height at a pre-grasp pause (m; uniform)
+PREGRASP_HOLD = (4, 8)  # the steps it waits there (uniform, inclusive)
 
 
 class SortBlocksExpert(WaypointExpert):
@@ -67,6 +76,7 @@ class SortBlocksExpert(WaypointExpert):
         self.empty_rng = np.random.default_rng([self.seed, self.env.seed or 0, 0xE57])
         self.aim_rng = np.random.default_rng([self.seed, self.env.seed or 0, 0xA13])
         self.low_aim_rng = np.random.default_rng([self.seed, self.env.seed or 0, 0xA14])
+        self.pregrasp_rng = np.random.default_rng([self.seed, self.env.seed or 0, 0x9A5])
 
     def plan(self) -> None:
         task = self.env.task
@@ -118,6 +128,10 @@ class SortBlocksExpert(WaypointExpert):
             wp.pause += self.detour_steps(start, approach, wp.detour, wp.detour_hold, wp.speed)
             wp.tag = "detour"
         self.go(np.r_[xy, hover], OPEN, 0.08)
+        if self.pregrasp_pause and self.pregrasp_rng.random() < self.pregrasp_pause:
+            h = float(self.pregrasp_rng.uniform(*PREGRASP_HEIGHT))
+            hold = int(self.pregrasp_rng.integers(PREGRASP_HOLD[0], PREGRASP_HOLD[1] + 1))
+            self.go(np.r_[xy, h], OPEN, 0.08, pause=hold, tag="pregrasp_pause")
         self.go(np.r_[xy, sb.HALF + float(self.rng.uniform(-0.003, 0.004))], OPEN, 0.09)
         high = bool(self.aim_detour) and self.aim_rng.random() < self.aim_detour
         low = bool(self.low_aim_detour) and self.low_aim_rng.random() < self.low_aim_detour
