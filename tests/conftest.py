@@ -29,6 +29,7 @@ if "SAGE_TEST_MODELS_DIR" not in os.environ:
     atexit.register(shutil.rmtree, _models, ignore_errors=True)
     os.environ["SAGE_TEST_MODELS_DIR"] = _models
 
+import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
 SYNTHETIC = {"episodes": 24, "image_size": 32, "seed": 0}
@@ -222,3 +223,56 @@ def trained_sage():
 def trained_dp():
     """The Diffusion Policy baseline (model.use_state=False) trained on the same data."""
     return _trained("trained_dp")
+
+
+class SortBlocksScene:
+    """A 32-pixel sort_blocks scene for the expert's tests: `expert` resets it, `run` plays the expert."""
+
+    def __init__(self):
+        from sage_jax.sim import make_env
+
+        self.env = make_env("sort_blocks", image_size=32)
+
+    def expert(self, seed: int, **rates):
+        """The scene reset with ``seed`` and its scripted expert with those rates set (``aim_detour=1.0``, ...)."""
+        from sage_jax.sim import make_expert
+
+        self.env.reset(seed=seed)
+        expert = make_expert(self.env, seed=seed)
+        for name, rate in rates.items():
+            if not hasattr(expert, name):
+                raise AttributeError(f"the sort_blocks expert has no rate {name!r}")
+            setattr(expert, name, rate)
+        return expert
+
+    def run(self, expert, record, tag: str, steps: int = 800):
+        """Step ``expert`` until the task is done, executing its actions with their detour offsets, and keep
+        ``record(action, executed)`` of every step. The four placements must be made; each grasp must have one
+        ``tag`` segment begun before its close, and each close must hold its block at once (within 2 steps),
+        coming down on it (within 12 mm). Returns the records, those segments' start steps and the closes'
+        steps."""
+        env = self.env
+        rows = []
+        for _ in range(steps):
+            a = expert.act()
+            executed = a.copy()
+            executed[:3] += expert.executed_offset
+            rows.append(record(a, executed))
+            if env.step(executed).done:
+                break
+        assert env.task.completed == 4 and not env.task.failed
+        starts = [s for t, s in expert.events if t == tag]
+        closes = [s for t, s in expert.events if t == "grasp"]
+        assert len(starts) == len(closes) == 4 and all(s < c for s, c in zip(starts, closes))
+        held = [c for c in env.grasp_checks if c["held"] is not None]
+        assert len(held) == 4 and all(c["step"] - close <= 2 for c, close in zip(held, closes))
+        assert all(np.linalg.norm(c["offset_mm"][:2]) < 12 for c in held)
+        return rows, starts, closes
+
+
+@pytest.fixture
+def sort_blocks_scene():
+    """A `SortBlocksScene`, closed after the test."""
+    scene = SortBlocksScene()
+    yield scene
+    scene.env.close()

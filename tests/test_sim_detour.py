@@ -97,117 +97,87 @@ def test_empty_slot_detours_stop_over_a_slot_without_a_block_and_keep_the_record
         env.close()
 
 
-def test_aim_detours_stop_beside_the_block_then_over_it_while_the_recorded_descent_goes_straight_down():
+def test_aim_detours_stop_beside_the_block_then_over_it_while_the_recorded_descent_goes_straight_down(
+        sort_blocks_scene):
     from sage_jax.sim.experts.sort_blocks import AIM_DETOUR_HEIGHT, AIM_DETOUR_MM
 
-    env = make_env("sort_blocks", image_size=32)
-    try:
-        env.reset(seed=3)
-        expert = make_expert(env, seed=3)
-        expert.aim_detour = 1.0
-        rows = []  # recorded action, executed action, detour stop (or None), the segment's planned target, TCP
-        for _ in range(700):
-            a = expert.act()
-            stop = None if expert._detour is None else np.array(expert._detour["to"])
-            executed = a.copy()
-            executed[:3] += expert.executed_offset
-            rows.append((a, executed, stop, expert.queue[0].pos.copy() if expert.queue else None,
-                         env.tcp_matrix()[:3, 3].copy()))
-            if env.step(executed).done:
-                break
-        assert env.task.completed == 4 and not env.task.failed  # every grasp detoured, and still sorted
-        starts = [s for tag, s in expert.events if tag == "aim_detour"]
-        closes = [s for tag, s in expert.events if tag == "grasp"]
-        assert len(starts) == len(closes) == 4  # one per grasp, each before its close
-        assert all(s < c for s, c in zip(starts, closes))
-        held = [c for c in env.grasp_checks if c["held"] is not None]
-        assert len(held) == 4 and all(c["step"] - close <= 2 for c, close in zip(held, closes))
-        assert all(np.linalg.norm(c["offset_mm"][:2]) < 12 for c in held)  # each close came down on its block
-        for s, close in zip(starts, closes):
-            plan = rows[s][3]  # the descent's target: the block (within its aim jitter), at grasp height
-            seg = rows[s:close]
-            stops = []
-            for r in seg:
-                if r[2] is not None and (not stops or not np.array_equal(stops[-1], r[2])):
-                    stops.append(r[2])
-            assert len(stops) == 2
-            beside, over = stops
-            assert AIM_DETOUR_MM[0] - 0.1 <= 1000 * np.linalg.norm(beside[:2] - plan[:2]) <= AIM_DETOUR_MM[1] + 0.1
-            assert np.allclose(over[:2], plan[:2]) and over[2] == beside[2]
-            assert AIM_DETOUR_HEIGHT[0] <= beside[2] <= AIM_DETOUR_HEIGHT[1]
-            executed = np.stack([r[1][:3] for r in seg])
-            # the executed target reaches the stop beside the block, and the arm's TCP stays above the block's
-            # top (0.04 m) until it is over it again
-            at_beside = np.linalg.norm(executed - beside, axis=1) < 0.005
-            assert at_beside.sum() >= 2
-            first_over = int(np.argmax(np.linalg.norm(executed - over, axis=1) < 0.005))
-            assert first_over > np.flatnonzero(at_beside)[-1]
-            tcp = np.stack([r[4] for r in seg])
-            off = np.linalg.norm(tcp[:, :2] - plan[:2], axis=1)
-            assert tcp[(off > 0.022) & (np.arange(len(seg)) > 0), 2].min() > 0.045
-            # the recorded actions go straight down to the block, gripper open, and never to the stop beside it
-            recorded = np.stack([r[0] for r in seg])
-            assert np.linalg.norm(recorded[:, :2] - plan[:2], axis=1).max() < 0.008
-            assert np.all(recorded[:, 6] > 0.08)
-            assert np.linalg.norm(recorded[:, :2] - beside[:2], axis=1).min() > 0.02
-    finally:
-        env.close()
+    env, expert = sort_blocks_scene.env, sort_blocks_scene.expert(3, aim_detour=1.0)
+
+    def record(a, executed):  # recorded action, executed action, detour stop (or None), planned target, TCP
+        stop = None if expert._detour is None else np.array(expert._detour["to"])
+        return (a, executed, stop, expert.queue[0].pos.copy() if expert.queue else None,
+                env.tcp_matrix()[:3, 3].copy())
+
+    # every grasp detoured, one detour before each close, and still sorted
+    rows, starts, closes = sort_blocks_scene.run(expert, record, "aim_detour", steps=700)
+    for s, close in zip(starts, closes):
+        plan = rows[s][3]  # the descent's target: the block (within its aim jitter), at grasp height
+        seg = rows[s:close]
+        stops = []
+        for r in seg:
+            if r[2] is not None and (not stops or not np.array_equal(stops[-1], r[2])):
+                stops.append(r[2])
+        assert len(stops) == 2
+        beside, over = stops
+        assert AIM_DETOUR_MM[0] - 0.1 <= 1000 * np.linalg.norm(beside[:2] - plan[:2]) <= AIM_DETOUR_MM[1] + 0.1
+        assert np.allclose(over[:2], plan[:2]) and over[2] == beside[2]
+        assert AIM_DETOUR_HEIGHT[0] <= beside[2] <= AIM_DETOUR_HEIGHT[1]
+        executed = np.stack([r[1][:3] for r in seg])
+        # the executed target reaches the stop beside the block, and the arm's TCP stays above the block's
+        # top (0.04 m) until it is over it again
+        at_beside = np.linalg.norm(executed - beside, axis=1) < 0.005
+        assert at_beside.sum() >= 2
+        first_over = int(np.argmax(np.linalg.norm(executed - over, axis=1) < 0.005))
+        assert first_over > np.flatnonzero(at_beside)[-1]
+        tcp = np.stack([r[4] for r in seg])
+        off = np.linalg.norm(tcp[:, :2] - plan[:2], axis=1)
+        assert tcp[(off > 0.022) & (np.arange(len(seg)) > 0), 2].min() > 0.045
+        # the recorded actions go straight down to the block, gripper open, and never to the stop beside it
+        recorded = np.stack([r[0] for r in seg])
+        assert np.linalg.norm(recorded[:, :2] - plan[:2], axis=1).max() < 0.008
+        assert np.all(recorded[:, 6] > 0.08)
+        assert np.linalg.norm(recorded[:, :2] - beside[:2], axis=1).min() > 0.02
 
 
-def test_low_aim_detours_come_down_beside_the_block_between_the_jaws_line_and_slide_over_it_undisturbed():
+def test_low_aim_detours_come_down_beside_the_block_between_the_jaws_line_and_slide_over_it_undisturbed(
+        sort_blocks_scene):
     from sage_jax.sim.experts.sort_blocks import LOW_AIM_DETOUR_ACROSS_MM, LOW_AIM_DETOUR_MM
 
-    env = make_env("sort_blocks", image_size=32)
-    try:
-        env.reset(seed=4)
-        expert = make_expert(env, seed=4)
-        expert.low_aim_detour = 1.0
-        rows = []  # recorded action, executed action, the segment's planned target, TCP, fingertip xy, blocks' xy
-        blocks = list(env.task.table_blocks())
-        for _ in range(700):
-            a = expert.act()
-            executed = a.copy()
-            executed[:3] += expert.executed_offset
-            fingers = [env.data.body(f"{n}_body").xpos[:2].copy() for n in ("finger_left", "finger_right")]
-            rows.append((a, executed, expert.queue[0].pos.copy() if expert.queue else None,
-                         env.tcp_matrix()[:3, 3].copy(), fingers, {b: env.body_pos(b)[:2] for b in blocks}))
-            if env.step(executed).done:
-                break
-        assert env.task.completed == 4 and not env.task.failed
-        starts = [s for tag, s in expert.events if tag == "low_aim_detour"]
-        closes = [s for tag, s in expert.events if tag == "grasp"]
-        assert len(starts) == len(closes) == 4 and all(s < c for s, c in zip(starts, closes))
-        assert not [s for tag, s in expert.events if tag == "aim_detour"]
-        held = [c for c in env.grasp_checks if c["held"] is not None]
-        assert len(held) == 4 and all(c["step"] - close <= 2 for c, close in zip(held, closes))
-        assert all(np.linalg.norm(c["offset_mm"][:2]) < 12 for c in held)  # each close came down on its block
-        for s, close in zip(starts, closes):
-            plan = rows[s][2]  # the descent's target: the block (within its aim jitter), at grasp height
-            seg = rows[s:close]
-            executed = np.stack([r[1][:3] for r in seg])
-            # the executed target's farthest point off the block: at grasp height, 25-40 mm off along the
-            # fingers' faces and at most 12 mm along the jaws' line (the line between the two fingers)
-            far = executed[int(np.argmax(np.linalg.norm(executed[:, :2] - plan[:2], axis=1)))]
-            assert abs(far[2] - plan[2]) < 0.002  # (the executed target carries the action noise)
-            left, right = seg[0][4]
-            jaws = (left - right) / np.linalg.norm(left - right)
-            d = far[:2] - plan[:2]
-            across = 1000 * abs(d @ jaws)
-            along = 1000 * np.sqrt(max(d @ d - (d @ jaws) ** 2, 0.0))
-            assert across <= LOW_AIM_DETOUR_ACROSS_MM + 3 and LOW_AIM_DETOUR_MM[0] - 3 <= along <= LOW_AIM_DETOUR_MM[1] + 3
-            # the arm really got there at grasp height (within 8 mm), and the block did not move meanwhile
-            tcp = np.stack([r[3] for r in seg])
-            near_far = np.linalg.norm(tcp - far, axis=1)
-            assert near_far.min() < 0.008 and tcp[int(np.argmin(near_far)), 2] < 0.03
-            block = min(blocks, key=lambda b: np.linalg.norm(seg[0][5][b] - plan[:2]))
-            moved = max(np.linalg.norm(r[5][block] - seg[0][5][block]) for r in seg)
-            assert moved < 0.002
-            # the recorded actions go straight down to the block, gripper open, never to the stop beside it
-            recorded = np.stack([r[0] for r in seg])
-            assert np.linalg.norm(recorded[:, :2] - plan[:2], axis=1).max() < 0.008
-            assert np.all(recorded[:, 6] > 0.08)
-    finally:
-        env.close()
+    env, expert = sort_blocks_scene.env, sort_blocks_scene.expert(4, low_aim_detour=1.0)
+    blocks = list(env.task.table_blocks())
+
+    def record(a, executed):  # recorded action, executed action, planned target, TCP, fingertip xy, blocks' xy
+        fingers = [env.data.body(f"{n}_body").xpos[:2].copy() for n in ("finger_left", "finger_right")]
+        return (a, executed, expert.queue[0].pos.copy() if expert.queue else None,
+                env.tcp_matrix()[:3, 3].copy(), fingers, {b: env.body_pos(b)[:2] for b in blocks})
+
+    rows, starts, closes = sort_blocks_scene.run(expert, record, "low_aim_detour", steps=700)
+    assert not [s for tag, s in expert.events if tag == "aim_detour"]
+    for s, close in zip(starts, closes):
+        plan = rows[s][2]  # the descent's target: the block (within its aim jitter), at grasp height
+        seg = rows[s:close]
+        executed = np.stack([r[1][:3] for r in seg])
+        # the executed target's farthest point off the block: at grasp height, 25-40 mm off along the
+        # fingers' faces and at most 12 mm along the jaws' line (the line between the two fingers)
+        far = executed[int(np.argmax(np.linalg.norm(executed[:, :2] - plan[:2], axis=1)))]
+        assert abs(far[2] - plan[2]) < 0.002  # (the executed target carries the action noise)
+        left, right = seg[0][4]
+        jaws = (left - right) / np.linalg.norm(left - right)
+        d = far[:2] - plan[:2]
+        across = 1000 * abs(d @ jaws)
+        along = 1000 * np.sqrt(max(d @ d - (d @ jaws) ** 2, 0.0))
+        assert across <= LOW_AIM_DETOUR_ACROSS_MM + 3 and LOW_AIM_DETOUR_MM[0] - 3 <= along <= LOW_AIM_DETOUR_MM[1] + 3
+        # the arm really got there at grasp height (within 8 mm), and the block did not move meanwhile
+        tcp = np.stack([r[3] for r in seg])
+        near_far = np.linalg.norm(tcp - far, axis=1)
+        assert near_far.min() < 0.008 and tcp[int(np.argmin(near_far)), 2] < 0.03
+        block = min(blocks, key=lambda b: np.linalg.norm(seg[0][5][b] - plan[:2]))
+        moved = max(np.linalg.norm(r[5][block] - seg[0][5][block]) for r in seg)
+        assert moved < 0.002
+        # the recorded actions go straight down to the block, gripper open, never to the stop beside it
+        recorded = np.stack([r[0] for r in seg])
+        assert np.linalg.norm(recorded[:, :2] - plan[:2], axis=1).max() < 0.008
+        assert np.all(recorded[:, 6] > 0.08)
 
 
 def test_rate_zero_changes_nothing_and_other_experts_refuse_detours():
@@ -243,6 +213,8 @@ def test_rate_zero_changes_nothing_and_other_experts_refuse_detours():
             expert_episode(env, make_expert(env, seed=0), 0, aim_detour=0.2)
         with pytest.raises(ValueError, match="flag --low_aim_detour is for sort_blocks"):
             expert_episode(env, make_expert(env, seed=0), 0, low_aim_detour=0.2)
+        with pytest.raises(ValueError, match="flag --pregrasp_pause is for sort_blocks"):  # not a detour, as strict
+            expert_episode(env, make_expert(env, seed=0), 0, pregrasp_pause=0.2)
     finally:
         env.close()
 
