@@ -47,7 +47,8 @@ AIM_DETOUR=${AIM_DETOUR-0}
 # closes as many and as far off and the endless trials timing out more: RESULTS.md, 2026-12-25)
 LOW_AIM_DETOUR=${LOW_AIM_DETOUR-0}
 # probability per sort_blocks grasp that the descent stops over the block, 55-70 mm above the table, for 4-8
-# steps before it goes down, executed and recorded alike (sage_jax.collect --pregrasp_pause; 0 = none)
+# steps before it goes down, executed and recorded alike (sage_jax.collect --pregrasp_pause; 0 = none; 0.8 made
+# distracting 54/60 but endless 290 of 450 against the tables' 402, with as many missed closes: RESULTS.md, 2026-12-25)
 PREGRASP_PAUSE=${PREGRASP_PAUSE-0}
 # task:variant names to collect the demonstrations from instead of the standard task (evaluation stays on
 # the standard and distracting variants), e.g. TRAIN_VARIANTS=push_buttons:clutter

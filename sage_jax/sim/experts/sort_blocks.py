@@ -49,6 +49,9 @@ waits `PREGRASP_HOLD` steps before it goes down, executed and recorded alike (a 
 detour). The policy's missed closes are the tail of its aim (held closes lie a median 10-11 mm off, missed ones
 just past the 22 mm rule; RESULTS.md, 2026-12-25). From the pre-grasp height the block fills more of the
 wrist view than from the hover height, and a chunk sampled during the wait aims the last descent from there.
+Trained with them on 8 grasps in 10, the policy missed as many closes as far off, made 54 of 60 distracting
+trials (no unseen-colour grasp) and 290 of 450 endless grasps (4 swaps; RESULTS.md, 2026-12-25), so they are
+off by default.
 """
 
 from __future__ import annotations
