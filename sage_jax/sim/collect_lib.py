@@ -23,7 +23,7 @@ import numpy as np
 from sage_jax.data.dataset import Dataset, Labels
 from sage_jax.sim import scene
 from sage_jax.sim.registry import endless_names, parse_task
-from sage_jax.sim.rollout import check_detour
+from sage_jax.sim.rollout import check_rates
 
 MAX_ATTEMPTS = 5
 _WORKER: dict = {}
@@ -165,11 +165,9 @@ def collect(task: str, episodes: int, out, workers: int = 2, image_size: int = 9
         raise ValueError(f"perturb={perturb}: expected a disturbance scale >= 0 metres (0 = none)")
     if not 0 <= near_miss <= 1:
         raise ValueError(f"near_miss={near_miss}: expected a probability per attempt in [0, 1] (0 = none)")
-    check_detour(detour, expert, name)
-    check_detour(empty_detour, expert, name, "empty_detour")
-    check_detour(aim_detour, expert, name, "aim_detour")
-    check_detour(low_aim_detour, expert, name, "low_aim_detour")
-    check_detour(pregrasp_pause, expert, name, "pregrasp_pause")
+    rates = {"detour": detour, "empty_detour": empty_detour, "aim_detour": aim_detour,
+             "low_aim_detour": low_aim_detour, "pregrasp_pause": pregrasp_pause}
+    check_rates(rates, expert, name)
     if placements:
         for_endless = f"flag --placements is for {' and '.join(endless_names())}"
         if not hasattr(probe.task, "set_goal"):
@@ -178,9 +176,7 @@ def collect(task: str, episodes: int, out, workers: int = 2, image_size: int = 9
             probe.task.set_goal(placements)
         except ValueError as e:
             raise ValueError(f"{e} ({for_endless})") from None
-    demo = DemoSettings(perturb=perturb, near_miss=near_miss, detour=detour, empty_detour=empty_detour,
-                        aim_detour=aim_detour, low_aim_detour=low_aim_detour,
-                        pregrasp_pause=pregrasp_pause, placements=placements)
+    demo = DemoSettings(perturb=perturb, near_miss=near_miss, placements=placements, **rates)
     ds = _open_or_create(out, name, variant, image_size, boundary, seed, probe.spec, probe.task.version, demo)
     probe.close()
     start = len(ds)

@@ -7,6 +7,11 @@ import numpy as np
 from sage_jax.sim.perturb import ActionPerturbation, NearMiss
 
 
+# the expert's rates whose segments an episode's info counts, by their tag (`expert.events`): every rate of
+# `expert_episode` but empty_detour, whose stops are part of "detour" segments
+_COUNTED_RATES = ("detour", "aim_detour", "low_aim_detour", "pregrasp_pause")
+
+
 def check_detour(detour: float, expert, task: str, name: str = "detour") -> None:
     """ValueError unless ``detour`` (flag ``--name``) is a probability and ``expert`` makes detours (or it is
     0)."""
@@ -15,6 +20,12 @@ def check_detour(detour: float, expert, task: str, name: str = "detour") -> None
     if detour and not expert.supports_detour:
         raise ValueError(f"{name}={detour}: the {task} expert has no such option (only sort_blocks has; "
                          f"flag --{name} is for sort_blocks)")
+
+
+def check_rates(rates: dict[str, float], expert, task: str) -> None:
+    """`check_detour` of each of ``rates`` (the expert's rate names, as flags, to their values)."""
+    for name, rate in rates.items():
+        check_detour(rate, expert, task, name)
 
 
 def expert_episode(env, expert, seed: int, max_steps: int | None = None, scene_seed: int | None = None,
@@ -43,16 +54,11 @@ def expert_episode(env, expert, seed: int, max_steps: int | None = None, scene_s
     pregrasp_pause: probability per grasp that the descent stops over the block at a pre-grasp height and waits
     there, executed and recorded alike (`experts.sort_blocks`; sort_blocks only). 0 = none.
     """
-    check_detour(detour, expert, env.spec.task)
-    check_detour(empty_detour, expert, env.spec.task, "empty_detour")
-    check_detour(aim_detour, expert, env.spec.task, "aim_detour")
-    check_detour(low_aim_detour, expert, env.spec.task, "low_aim_detour")
-    check_detour(pregrasp_pause, expert, env.spec.task, "pregrasp_pause")
-    expert.detour = float(detour)
-    expert.empty_detour = float(empty_detour)
-    expert.aim_detour = float(aim_detour)
-    expert.low_aim_detour = float(low_aim_detour)
-    expert.pregrasp_pause = float(pregrasp_pause)
+    rates = {"detour": float(detour), "empty_detour": float(empty_detour), "aim_detour": float(aim_detour),
+             "low_aim_detour": float(low_aim_detour), "pregrasp_pause": float(pregrasp_pause)}
+    check_rates(rates, expert, env.spec.task)
+    for name, rate in rates.items():
+        setattr(expert, name, rate)
     obs = env.reset(seed=seed if scene_seed is None else scene_seed)
     max_steps = max_steps or env.task.max_steps
     disturb = ActionPerturbation(perturb, seed)
@@ -87,11 +93,6 @@ def expert_episode(env, expert, seed: int, max_steps: int | None = None, scene_s
                  "variant": env.task.variant, "boundary": expert.boundary,
                  "failure_reason": env.task.failure_reason, "perturb": float(perturb),
                  "disturbed_frames": int(disturbed), "near_miss": float(near_miss),
-                 "near_misses": int(miss.misses), "detour": float(detour), "empty_detour": float(empty_detour),
-                 "detours": sum(tag == "detour" for tag, _ in expert.events), "aim_detour": float(aim_detour),
-                 "aim_detours": sum(tag == "aim_detour" for tag, _ in expert.events),
-                 "low_aim_detour": float(low_aim_detour),
-                 "low_aim_detours": sum(tag == "low_aim_detour" for tag, _ in expert.events),
-                 "pregrasp_pause": float(pregrasp_pause),
-                 "pregrasp_pauses": sum(tag == "pregrasp_pause" for tag, _ in expert.events)},
+                 "near_misses": int(miss.misses), **rates,
+                 **{f"{r}s": sum(tag == r for tag, _ in expert.events) for r in _COUNTED_RATES}},
     }
