@@ -48,8 +48,8 @@ AIM_DETOUR=${AIM_DETOUR-0}
 LOW_AIM_DETOUR=${LOW_AIM_DETOUR-0}
 # probability per sort_blocks grasp that the descent stops over the block, 55-70 mm above the table, for 4-8
 # steps before it goes down, executed and recorded alike (sage_jax.collect --pregrasp_pause; 0 = none; 0.8 made
-# distracting 54/60 with one training seed and 36/60 with another, endless about 290 of 450 with both against
-# the tables' 402; 0.4 made 44/60: RESULTS.md, 2026-12-25)
+# distracting 54/60, 36/60 and 49/60 with three training seeds, endless about 290 of 450 with the two fully run
+# against the tables' 402; 0.4 made 44/60: RESULTS.md, 2026-12-25)
 PREGRASP_PAUSE=${PREGRASP_PAUSE-0}
 # task:variant names to collect the demonstrations from instead of the standard task (evaluation stays on
 # the standard and distracting variants), e.g. TRAIN_VARIANTS=push_buttons:clutter
