@@ -50,8 +50,8 @@ detour). The policy's missed closes are the tail of its aim (held closes lie a m
 just past the 22 mm rule; RESULTS.md, 2026-12-25). From the pre-grasp height the block fills more of the
 wrist view than from the hover height, and a chunk sampled during the wait aims the last descent from there.
 Trained with them on 8 grasps in 10, the policy missed as many closes as far off, made 54 of 60 distracting
-trials (no unseen-colour grasp) and 290 of 450 endless grasps (4 swaps); trained again with another seed, the
-same demonstrations made 36 of 60 distracting trials, and 4 grasps in 10 made 44 of 60 (RESULTS.md,
+trials (no unseen-colour grasp) and 290 of 450 endless grasps (4 swaps); trained again with seeds 1 and 2, the
+same demonstrations made 36 and 49 of 60 distracting trials, and 4 grasps in 10 made 44 of 60 (RESULTS.md,
 2026-12-25), so they are off by default.
 """
 
