@@ -12,8 +12,10 @@ import json
 import sys
 from pathlib import Path
 
-# (eval directory tag, row label); sage_w0 is the same SAGE checkpoint sampled with guidance off
-METHODS = (("sage", "SAGE"), ("sage_w0", "SAGE, w = 0 (no guidance)"), ("dp", "Diffusion Policy"))
+# (eval directory tag, row label); sage_w0 is the same SAGE checkpoint sampled with guidance off, sage_ens
+# SAGE's run with its trainings of other seeds as one seed ensemble (paper_table.sh's ENSEMBLE_SEEDS)
+METHODS = (("sage", "SAGE"), ("sage_w0", "SAGE, w = 0 (no guidance)"), ("sage_ens", "SAGE, seed ensemble"),
+           ("dp", "Diffusion Policy"))
 PAPER_DP_LAST = {"sort_blocks": 0.25, "push_buttons": 0.40, "wipe_dish": 0.35}
 TASKS = ("push_buttons", "sort_blocks", "wipe_dish")  # the order of the tables
 NOTES_MARK = "<!-- readings below: kept by launch/paper_table.py when the tables are regenerated -->"
@@ -25,11 +27,31 @@ def load(path):
 
 
 def row_label(label: str, result: dict | None) -> str:
-    """SAGE rows name the guidance scale their trials were sampled with (results.json's ``sampling``)."""
+    """SAGE rows name the guidance scale their trials were sampled with (results.json's ``sampling``), and
+    an ensemble's its members and how they were combined (results.json's ``ensemble``)."""
     w = ((result or {}).get("sampling") or {}).get("guidance_scale")
     if not label.startswith("SAGE") or w is None:
         return label
+    ensemble = (result or {}).get("ensemble")
+    if ensemble:
+        return f"SAGE, w = {float(w):g}, {len(ensemble['members'])}-seed ensemble ({ensemble.get('combine')})"
     return f"SAGE, w = {float(w):g}" + (" (no guidance)" if float(w) == 0 else "")
+
+
+def old_method_rows(old: dict, heading: str) -> dict[str, str]:
+    """The rows of a previous file's table by METHODS tag (its "not run" rows left out)."""
+    rows = {}
+    for row in old.get(heading, []):
+        if row.startswith("| ") and not row.rstrip().endswith("not run |") and row_method(row.split("|")[1].strip()):
+            rows[row_method(row.split("|")[1].strip())] = row
+    return rows
+
+
+def row_method(label: str) -> str | None:
+    """The METHODS tag a table row's label belongs to (None: not a method's row)."""
+    if label.startswith("SAGE"):
+        return "sage_ens" if "ensemble" in label else ("sage_w0" if "(no guidance)" in label else "sage")
+    return "dp" if label.startswith("Diffusion Policy") else None
 
 
 def kept_notes(path) -> list[str]:
@@ -103,8 +125,12 @@ def demonstrations(out, old: dict | None = None) -> list[str]:
 
 
 def shown_when_missing(label: str) -> bool:
-    """Rows shown as "not run" when their results are missing (the w = 0 ablation row is left out instead)."""
-    return "w = 0" not in label
+    """Rows shown as "not run" when their results are missing (the w = 0 ablation row and the seed ensemble's
+    are left out instead)."""
+    return "w = 0" not in label and "ensemble" not in label
+
+
+KEPT_ROWS_NOTE = "Rows kept from the previous RESULTS.md (the results folder holds none for them): "
 
 
 def main(out, keep_notes=None):
@@ -117,19 +143,27 @@ def main(out, keep_notes=None):
     lines += demonstrations(out, old)
     for task in TASKS:
         for variant in ("standard", "distracting"):
-            rows = [(label, load(out / "eval" / f"{task}_{m}_{variant}")) for m, label in METHODS]
-            rows = [(row_label(label, r), r) for label, r in rows if r is not None or shown_when_missing(label)]
-            if not any(r for _, r in rows):
-                kept = kept_table(old, f"{task} ({variant})")
+            heading = f"{task} ({variant})"
+            results = [(m, label, load(out / "eval" / f"{task}_{m}_{variant}")) for m, label in METHODS]
+            if not any(r for _, _, r in results):
+                kept = kept_table(old, heading)
                 if not kept:
-                    missing.append(f"{task} ({variant})")
+                    missing.append(heading)
                 lines += kept
                 continue
-            names = next(r for _, r in rows if r)["stage_names"]
-            lines += [f"## {task} ({variant})", "", "| method | " + " | ".join(names) + " | trials |",
+            # a method OUT holds no results for keeps its row of the previous file's table, if it had one
+            old_rows = old_method_rows(old, heading)
+            rows = [(old_rows[m] if r is None and m in old_rows else row_label(label, r), r)
+                    for m, label, r in results if r is not None or m in old_rows or shown_when_missing(label)]
+            names = next(r for _, _, r in results if r)["stage_names"]
+            lines += [f"## {heading}", "", "| method | " + " | ".join(names) + " | trials |",
                       "|---|" + "---|" * (len(names) + 1)]
+            kept_labels = []
             for label, r in rows:
-                if r is None:
+                if label.startswith("| "):  # a kept row
+                    lines.append(label)
+                    kept_labels.append(label.split("|")[1].strip())
+                elif r is None:
                     lines.append(f"| {label} | " + " | ".join("—" for _ in names) + " | not run |")
                 else:
                     cs = r["cumulative_success"]
@@ -137,15 +171,23 @@ def main(out, keep_notes=None):
                     lines.append(f"| {label} | " + " | ".join(f"{float(v):.2f}" for v in vals) + f" | {r['trials']} |")
             if variant == "standard":
                 lines.append(f"\nPaper's Diffusion Policy at the last stage: {PAPER_DP_LAST[task]:.2f}.")
+            if kept_labels:
+                lines.append("\n" + KEPT_ROWS_NOTE + ", ".join(kept_labels) + ".")
             lines.append("")
-    rows = [(label, load(out / "eval" / f"sort_blocks_{m}_endless")) for m, label in METHODS]
-    rows = [(row_label(label, r), r) for label, r in rows]
+    results = [(m, label, load(out / "eval" / f"sort_blocks_{m}_endless")) for m, label in METHODS]
     endless_heading = "sort_blocks endless (consecutive correct grasps, goal 50)"
-    if any(r for _, r in rows):
+    if any(r for _, _, r in results):
+        old_rows = old_method_rows(old, endless_heading)
         lines += [f"## {endless_heading}", "", "| method | per trial | mean |", "|---|---|---|"]
-        for label, r in rows:
+        kept_labels = []
+        for m, label, r in results:
             if r:
-                lines.append(f"| {label} | {r['endless']['correct_grasps']} | {r['endless']['mean']:.1f} |")
+                lines.append(f"| {row_label(label, r)} | {r['endless']['correct_grasps']} | {r['endless']['mean']:.1f} |")
+            elif m in old_rows:
+                lines.append(old_rows[m])
+                kept_labels.append(old_rows[m].split("|")[1].strip())
+        if kept_labels:
+            lines.append("\n" + KEPT_ROWS_NOTE + ", ".join(kept_labels) + ".")
         lines.append("")
     else:
         lines += kept_table(old, endless_heading)
@@ -164,7 +206,9 @@ def main(out, keep_notes=None):
             rate = f"{rates[len(rates) // 2]:.2f} (fastest {rates[-1]:.2f})" if rates else "?"
         rows[p.parent.name] = f"| {p.parent.name} | {steps} | {int(p.read_text().strip()) / 60:.1f} | {rate} |"
     # the rows of runs OUT does not hold stay as the earlier file had them
-    for row in kept_rows(old.get("Training time", []), {f"{t}_{m}" for t in TASKS for m, _ in METHODS}):
+    runs_named = {f"{t}_{m}" for t in TASKS for m, _ in METHODS}
+    for row in [r for r in old.get("Training time", []) if r.startswith("| ")
+                and r.split("|")[1].strip().split("_seed")[0] in runs_named]:  # the ensembles' runs too
         rows.setdefault(row.split("|")[1].strip(), row)
     lines += [rows[name] for name in sorted(rows)]
     if missing:

@@ -70,6 +70,12 @@ TRAIN_STEPS=${TRAIN_STEPS-sort_blocks=9000 wipe_dish=9000}
 TRAIN_FLAGS=${TRAIN_FLAGS-}
 # which models to train and evaluate on each task (sage: SAGE; dp: the Diffusion Policy baseline)
 METHODS=${METHODS:-"sage dp"}
+# SAGE trained again with other seeds, per task as task=seed,seed (empty: none; runs ${task}_sage_seedN):
+# SAGE's run and these act as one seed ensemble (sage_jax/policy_ensemble.py: sage_jax.evaluate with the runs
+# comma-separated, --ensemble_combine ENSEMBLE_COMBINE, medoid: each member denoises its own chunk and the
+# one nearest the others is taken), evaluated with the trained guidance scale as the "seed ensemble" rows
+ENSEMBLE_SEEDS=${ENSEMBLE_SEEDS-}
+ENSEMBLE_COMBINE=${ENSEMBLE_COMBINE:-medoid}
 # the file the tables are written to. An experiment into its own OUT can write them beside its results
 # (RESULTS=$OUT/RESULTS.md) and leave the project's RESULTS.md as it is; the tables and readings it has no
 # results for are taken from that file if it exists, else from RESULTS.md.
@@ -82,6 +88,33 @@ evaluate() {
   if [ -f "$dest/results.json" ]; then say "$label: evaluated (skip)"; return; fi
   say "$label -> $dest"
   $PY -m sage_jax.evaluate "$@" --out "$dest"
+}
+# train LABEL RUN FLAGS...: sage_jax.train into RUN, unless RUN is marked trained
+train() {
+  local label=$1 run=$2; shift 2
+  if [ -f "$run/offline_eval.json" ] || [ -f "$run/TRAINED" ]; then
+    say "$label: trained (skip)"
+    return
+  fi
+  say "$label: training -> $run (resumes from its last checkpoint)"
+  local start
+  start=$(date +%s)
+  $PY -m sage_jax.train --config "$CONFIG" --workdir "$run" --config.dataset="$data" "$@"
+  echo "$(( $(date +%s) - start ))" > "$run/TRAIN_SECONDS_LAST_SITTING"
+  touch "$run/TRAINED"
+}
+# evaluate_method TAG LABEL CHECKPOINT FLAGS...: standard and distracting (and endless on sort_blocks)
+evaluate_method() {
+  local ev=$1 label=$2 checkpoint=$3; shift 3
+  for variant in standard distracting; do
+    name=$([ "$variant" = standard ] && echo "$task" || echo "$task:distracting")
+    evaluate "$name/$label: $TRIALS trials" "$OUT/eval/${task}_${ev}_${variant}" \
+      --checkpoint "$checkpoint" --task "$name" --trials "$TRIALS" "$@"
+  done
+  if [ "$task" = sort_blocks ]; then
+    evaluate "endless/$label: 3 trials" "$OUT/eval/sort_blocks_${ev}_endless" \
+      --checkpoint "$checkpoint" --task sort_blocks --endless --trials 3 "$@"
+  fi
 }
 
 for task in $TASKS; do
@@ -106,29 +139,25 @@ print($PLACEMENTS if is_endless(*parse_task(sys.argv[1])) else 0)" "$source_task
     flag=$([ "$method" = dp ] && echo "--config.model.use_state=False" || echo "")
     for ts in $TRAIN_STEPS; do [ "${ts%%=*}" = "$task" ] && flag="$flag --config.train.steps=${ts#*=}"; done
     flag="$flag $TRAIN_FLAGS"
-    if [ -f "$run/offline_eval.json" ] || [ -f "$run/TRAINED" ]; then
-      say "$task/$method: trained (skip)"
-    else
-      say "$task/$method: training -> $run (resumes from its last checkpoint)"
-      start=$(date +%s)
-      $PY -m sage_jax.train --config "$CONFIG" --workdir "$run" --config.dataset="$data" $flag
-      echo "$(( $(date +%s) - start ))" > "$run/TRAIN_SECONDS_LAST_SITTING"
-      touch "$run/TRAINED"
-    fi
+    # shellcheck disable=SC2086  # $flag is a list of flags
+    train "$task/$method" "$run" $flag
     # SAGE is evaluated twice: with its trained guidance scale, and with guidance off (w = 0: eps(m) alone)
     evals=$([ "$method" = sage ] && echo "sage sage_w0" || echo "$method")
     for ev in $evals; do
-      gflag=$([ "$ev" = sage_w0 ] && echo "--guidance_scale 0" || echo "")
-      for variant in standard distracting; do
-        name=$([ "$variant" = standard ] && echo "$task" || echo "$task:distracting")
-        evaluate "$name/$ev: $TRIALS trials" "$OUT/eval/${task}_${ev}_${variant}" \
-          --checkpoint "$run" --task "$name" --trials "$TRIALS" $gflag
-      done
-      if [ "$task" = sort_blocks ]; then
-        evaluate "endless/$ev: 3 trials" "$OUT/eval/sort_blocks_${ev}_endless" \
-          --checkpoint "$run" --task sort_blocks --endless --trials 3 $gflag
-      fi
+      # shellcheck disable=SC2046
+      evaluate_method "$ev" "$ev" "$run" $([ "$ev" = sage_w0 ] && echo "--guidance_scale 0")
     done
+    seeds=""
+    for es in $ENSEMBLE_SEEDS; do [ "${es%%=*}" = "$task" ] && seeds=${es#*=}; done
+    if [ "$method" = sage ] && [ -n "$seeds" ]; then
+      members=$run
+      for seed in ${seeds//,/ }; do
+        # shellcheck disable=SC2086
+        train "$task/sage, seed $seed" "${run}_seed$seed" $flag --config.seed="$seed"
+        members="$members,${run}_seed$seed"
+      done
+      evaluate_method sage_ens "sage seed ensemble ($members)" "$members" --ensemble_combine "$ENSEMBLE_COMBINE"
+    fi
   done
 done
 # the tables are regenerated; the readings below RESULTS.md's notes mark are kept, and so are the tables,

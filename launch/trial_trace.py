@@ -22,7 +22,10 @@ import json
 from absl import app, flags
 
 FLAGS = flags.FLAGS
-flags.DEFINE_string("checkpoint", None, "Checkpoint directory.", required=True)
+flags.DEFINE_string("checkpoint", None, "Checkpoint directory, or a comma-separated list of them (a seed "
+                    "ensemble, as sage_jax.evaluate's flag).", required=True)
+flags.DEFINE_enum("ensemble_combine", "mean_epsilon", ["mean_epsilon", "medoid"],
+                  "With several --checkpoint: how the members make a chunk, as sage_jax.evaluate's flag.")
 flags.DEFINE_integer("step", None, "Checkpoint step (default: the latest).")
 flags.DEFINE_string("task", "push_buttons", "task[:variant], e.g. push_buttons or sort_blocks:distracting.")
 flags.DEFINE_string("seeds", "0:6", "Trial scene seeds: START:STOP, or a comma-separated list.")
@@ -36,7 +39,7 @@ flags.DEFINE_integer("steps_per_chunk", 0, "Sample a chunk every this many steps
 
 def main(argv):
     del argv
-    from sage_jax.policy import Policy
+    from sage_jax.policy_ensemble import load_policy
     from sage_jax.sim import make_env
     from sage_jax.sim.trial_trace import trace
 
@@ -48,8 +51,8 @@ def main(argv):
             seeds = [int(x) for x in FLAGS.seeds.split(",")]
     except ValueError:
         raise app.UsageError(f"--seeds={FLAGS.seeds!r}: expected START:STOP or a comma-separated list of integers")
-    policy = Policy.load(FLAGS.checkpoint, step=FLAGS.step, guidance_scale=FLAGS.guidance_scale,
-                         guidance_min_noise=FLAGS.guidance_min_noise)
+    policy = load_policy(FLAGS.checkpoint, combine=FLAGS.ensemble_combine, step=FLAGS.step,
+                         guidance_scale=FLAGS.guidance_scale, guidance_min_noise=FLAGS.guidance_min_noise)
     env = make_env(FLAGS.task, image_size=int(next(iter(policy.spec.cameras.values()))[0]))
     rows = []
     try:

@@ -3,6 +3,7 @@
     python -m sage_jax.evaluate --checkpoint runs/push_buttons/ckpt --task push_buttons:distracting --trials 20
     python -m sage_jax.evaluate --checkpoint runs/sort_blocks/ckpt --task sort_blocks --endless --trials 3
     python -m sage_jax.evaluate --checkpoint runs/sort_blocks/ckpt --task sort_blocks --inject_states "0 0 1 1 0 1"
+    python -m sage_jax.evaluate --checkpoint runs/s0,runs/s1,runs/s2 --task sort_blocks --out eval/ensemble
 
 Writes results.md / results.json (per-stage cumulative success), timelines/trial_NNN.png
 and, with --video, videos/trial_NNN.mp4 under --out (default: CHECKPOINT/eval/TASK).
@@ -19,7 +20,9 @@ from absl import app, flags
 from sage_jax.models.precision import WEIGHTS_DTYPES
 from sage_jax.sim.registry import list_tasks
 
-_CHECKPOINT = flags.DEFINE_string("checkpoint", None, "checkpoint directory (sage_jax.policy.Policy.load)")
+_CHECKPOINT = flags.DEFINE_string("checkpoint", None, "checkpoint directory (sage_jax.policy.Policy.load), or a "
+                                  "comma-separated list of trainings of one model to act as a seed ensemble "
+                                  "(sage_jax.policy_ensemble; needs --out)")
 _TASK = flags.DEFINE_string("task", None, f"task[:variant], one of: {', '.join(list_tasks())}")
 _TRIALS = flags.DEFINE_integer("trials", 20, "closed-loop trials (the paper uses 20)")
 _OUT = flags.DEFINE_string("out", None, "output directory (default: CHECKPOINT/eval/TASK)")
@@ -38,6 +41,9 @@ _GUIDANCE_MIN_NOISE = flags.DEFINE_float("guidance_min_noise", None, "guide only
 _INFER_STEPS = flags.DEFINE_integer("inference_steps", None, "denoising steps per chunk (default: the checkpoint's)")
 _STEPS_PER_CHUNK = flags.DEFINE_integer("steps_per_chunk", 0, "sample a chunk every this many steps "
                                         "(1..n_action_steps; 0 = the checkpoint's n_action_steps)")
+_COMBINE = flags.DEFINE_enum("ensemble_combine", "mean_epsilon", ["mean_epsilon", "medoid"],
+                             "with several --checkpoint: denoise one chunk with the members' mean ε, or let each "
+                             "member denoise its own and take the one closest to the others (medoid)")
 _WEIGHTS_DTYPE = flags.DEFINE_enum("weights_dtype", "float32", list(WEIGHTS_DTYPES),
                                    "noise predictor conv weights at inference (bfloat16, int8: faster chunks on CPU; "
                                    "sage_jax.models.precision)")
@@ -57,8 +63,11 @@ def main(argv) -> None:
     except ValueError as e:
         print(f"error: flag --task: {e}", file=sys.stderr)
         sys.exit(2)
+    ensemble = "," in _CHECKPOINT.value
+    if ensemble and not _OUT.value:
+        raise app.UsageError("flag --out: give an output directory for an ensemble of checkpoints (--checkpoint A,B,...)")
     try:
-        from sage_jax.policy import Policy
+        from sage_jax.policy_ensemble import load_policy
     except ImportError as e:
         print(f"error: sage_jax.policy is not available ({e})", file=sys.stderr)
         sys.exit(2)
@@ -68,9 +77,13 @@ def main(argv) -> None:
                                  guidance_min_noise=_GUIDANCE_MIN_NOISE.value)
     except ValueError as e:
         raise app.UsageError(f"flag {e}") from e
-    policy = Policy.load(_CHECKPOINT.value, step=_STEP.value, guidance_scale=_GUIDANCE.value,
-                         inference_steps=_INFER_STEPS.value, weights_dtype=_WEIGHTS_DTYPE.value,
-                         guidance_min_noise=_GUIDANCE_MIN_NOISE.value)
+    try:
+        policy = load_policy(_CHECKPOINT.value, combine=_COMBINE.value, step=_STEP.value, guidance_scale=_GUIDANCE.value,
+                             inference_steps=_INFER_STEPS.value, weights_dtype=_WEIGHTS_DTYPE.value,
+                             guidance_min_noise=_GUIDANCE_MIN_NOISE.value)
+    except ValueError as e:
+        print(f"error: flag --checkpoint: {e}", file=sys.stderr)
+        sys.exit(2)
     out = _OUT.value or str(Path(_CHECKPOINT.value) / "eval" / (_TASK.value.replace(":", "_")
                                                                + ("_endless" if _ENDLESS.value else "")
                                                                + ("_inject" if _INJECT.value else "")))

@@ -12,13 +12,15 @@ Everything is in normalised model space; `sage_jax.policy.Policy` converts.
 from __future__ import annotations
 
 import dataclasses
+import functools
 from typing import Mapping
 
 import jax
 import jax.numpy as jnp
 
 from sage_jax.models import diffusion
-from sage_jax.models.sage import SAGE, encode_frames, sample_actions, stack_observation_steps, transition_fn
+from sage_jax.models.sage import (SAGE, encode_frames, sample_actions, sample_actions_ensemble, stack_observation_steps,
+                                  transition_fn)
 from sage_jax.models.state_transition import state_recurrence
 from sage_jax.training import images as image_ops
 
@@ -86,6 +88,47 @@ def policy_step(model: SAGE, schedule: diffusion.Schedule, params, carry, observ
                            num_inference_steps=cfg.inference_steps, sampler=cfg.sampler, clip=cfg.clip,
                            prediction_type=cfg.prediction_type, guidance_min_noise=cfg.guidance_min_noise)
     return carry, probs, chunk
+
+
+def ensemble_stage_step(model: SAGE, member_params, carries, observation, cfg: SamplingConfig, stage_override=None):
+    """`stage_step` of each member of a seed ensemble (a tuple of K parameter trees of one architecture,
+    and their K carries): every member keeps its own stage estimate from its own encoder.
+    Returns (carries, mean stage_probs [B, K_stages], per-member m, per-member e)."""
+    outs = [stage_step(model, p, c, observation, cfg, stage_override) for p, c in zip(member_params, carries)]
+    probs = sum((o[1] for o in outs[1:]), outs[0][1]) / len(outs)
+    return tuple(o[0] for o in outs), probs, tuple(o[2] for o in outs), tuple(o[3] for o in outs)
+
+
+ENSEMBLE_COMBINE = ("mean_epsilon", "medoid")
+
+
+def medoid_chunk(chunks):
+    """The members' chunks [K, B, T, A] -> [B, T, A]: per row, the chunk with the least summed distance to the
+    others (a vote: where most members head for one block, one of their chunks, never a blend of two modes)."""
+    d = jnp.sqrt(jnp.sum((chunks[:, None] - chunks[None]) ** 2, axis=(-2, -1)))  # [K, K, B]
+    best = jnp.argmin(jnp.sum(d, axis=1), axis=0)  # [B]
+    return jnp.take_along_axis(chunks, best[None, :, None, None], axis=0)[0]
+
+
+def ensemble_policy_step(model: SAGE, schedule: diffusion.Schedule, member_params, carries, observation, rng,
+                         cfg: SamplingConfig, stage_override=None, combine: str = "mean_epsilon"):
+    """`policy_step` of a seed ensemble: the members' stage estimates advance apart, and the chunk is either
+    sampled once from the mean of their ε (``combine="mean_epsilon"``, `sample_actions_ensemble`) or sampled
+    by each member from one x_T and voted on (``"medoid"``, `medoid_chunk`).
+    Returns (carries, mean stage_probs, chunk)."""
+    if combine not in ENSEMBLE_COMBINE:
+        raise ValueError(f"ensemble combine={combine!r}: expected one of {ENSEMBLE_COMBINE}")
+    carries, probs, ms, es = ensemble_stage_step(model, member_params, carries, observation, cfg, stage_override)
+    agnostic = es if model.spec.use_state else None
+    sample = functools.partial(sample_actions_ensemble, model, schedule=schedule, rng=rng,
+                               guidance_scale=cfg.guidance_scale, num_inference_steps=cfg.inference_steps,
+                               sampler=cfg.sampler, clip=cfg.clip, prediction_type=cfg.prediction_type,
+                               guidance_min_noise=cfg.guidance_min_noise)
+    if combine == "mean_epsilon":
+        return carries, probs, sample(member_params, member_cond_state=ms, member_cond_agnostic=agnostic)
+    chunks = [sample((p,), member_cond_state=(m,), member_cond_agnostic=None if agnostic is None else (e,))
+              for p, m, e in zip(member_params, ms, agnostic or ms)]
+    return carries, probs, medoid_chunk(jnp.stack(chunks))
 
 
 ENCODE_CHUNK = 128  # frames per encoder call in whole-episode passes

@@ -30,12 +30,13 @@ from sage_jax.training.checkpoint import Checkpointer, abstract_like, find_check
 class Policy:
     def __init__(self, model: SAGE, params, transform: DataTransform, spec: PolicySpec, sampling: SamplingConfig,
                  schedule: diffusion.Schedule, config: Mapping, *, seed: int = 0, checkpoint_step: int | None = None,
-                 weights_dtype: str = "float32"):
-        params = precision.inference_weights(params, weights_dtype)  # checks weights_dtype
+                 weights_dtype: str = "float32", assets: Mapping | None = None):
+        params = self._inference_weights(params, weights_dtype)  # checks weights_dtype
         self.weights_dtype = weights_dtype
         self.model, self.params, self.transform, self.spec = model, params, transform, spec
         self.sampling, self.schedule, self.config = sampling, schedule, dict(config)
         self.checkpoint_step = checkpoint_step
+        self.assets = dict(assets or {})  # the checkpoint's stored JSON assets (empty when built from parts)
         self._seed_key = jax.random.PRNGKey(seed)
         self._rng = self._seed_key
         self._calls = 0
@@ -58,6 +59,12 @@ class Policy:
         CPU, see `sage_jax.models.precision`); the default keeps the checkpoint's float32 weights."""
         check_sampling_overrides(guidance_scale, inference_steps, guidance_min_noise=guidance_min_noise)
         precision.check_weights_dtype(weights_dtype)
+        parts = cls._restore(checkpoint, step, guidance_scale, inference_steps, guidance_min_noise)
+        return cls(**parts, seed=seed, weights_dtype=weights_dtype)
+
+    @staticmethod
+    def _restore(checkpoint, step, guidance_scale, inference_steps, guidance_min_noise) -> dict:
+        """The constructor's arguments from one checkpoint, "assets" added (its stored JSON assets)."""
         ckpt = Checkpointer(find_checkpoint_dir(checkpoint), read_only=True)
         step = ckpt.latest_step() if step is None else step
         assets = ckpt.restore_assets(step)
@@ -81,8 +88,8 @@ class Policy:
             initial_stage=int(config["data"].get("initial_stage", 0)),
             prediction_type=diffusion.prediction_type_of(d))
         schedule = diffusion.make_schedule(int(d["train_timesteps"]), str(d["beta_schedule"]))
-        return cls(model, params, DataTransform.from_json(assets["transform"]), spec, sampling, schedule, config,
-                   seed=seed, checkpoint_step=step, weights_dtype=weights_dtype)
+        return dict(model=model, params=params, transform=DataTransform.from_json(assets["transform"]), spec=spec,
+                    sampling=sampling, schedule=schedule, config=config, checkpoint_step=step, assets=assets)
 
     @property
     def robot_limits(self) -> dict:
@@ -90,25 +97,36 @@ class Policy:
         return dict(self.config.get("robot", {}))
 
     # ------------------------------------------------------------------ compile
+    @staticmethod
+    def _inference_weights(params, weights_dtype: str):
+        return precision.inference_weights(params, weights_dtype)
+
+    def _initial_carry(self):
+        return initial_carry(self.model)
+
+    def _step_functions(self):
+        """(stage_fn(params, carry, obs, override) -> (carry, probs),
+        policy_fn(params, carry, obs, rng, override) -> (carry, probs, chunk)), to be jitted."""
+        model, schedule, cfg = self.model, self.schedule, self.sampling
+        return (lambda p, c, o, ov: stage_step(model, p, c, o, cfg, ov)[:2],
+                lambda p, c, o, r, ov: policy_step(model, schedule, p, c, o, r, cfg, ov))
+
     def _example_inputs(self):
         s = self.model.spec
         obs = {"images": {c: jax.ShapeDtypeStruct((1,) + tuple(self.spec.cameras[c]), jnp.uint8) for c in s.cameras},
                "proprio": jax.ShapeDtypeStruct((1, s.proprio_dim), jnp.float32)}
-        carry = jax.eval_shape(lambda: initial_carry(self.model))
+        carry = jax.eval_shape(self._initial_carry)
         override = jax.ShapeDtypeStruct((1, s.num_stages), jnp.float32)
         return carry, obs, override
 
     def _compile(self):
-        model, schedule, cfg = self.model, self.schedule, self.sampling
+        stage_fn, policy_fn = self._step_functions()
         carry, obs, override = self._example_inputs()
         params = abstract_like(self.params)
         rng = jax.eval_shape(lambda: jax.random.PRNGKey(0))
         t0 = time.perf_counter()
-        self._stage_step = jax.jit(
-            lambda p, c, o, ov: stage_step(model, p, c, o, cfg, ov)[:2]).lower(params, carry, obs, override).compile()
-        self._policy_step = jax.jit(
-            lambda p, c, o, r, ov: policy_step(model, schedule, p, c, o, r, cfg, ov)).lower(
-                params, carry, obs, rng, override).compile()
+        self._stage_step = jax.jit(stage_fn).lower(params, carry, obs, override).compile()
+        self._policy_step = jax.jit(policy_fn).lower(params, carry, obs, rng, override).compile()
         self.compile_seconds = time.perf_counter() - t0
 
     # ------------------------------------------------------------------ acting
@@ -119,7 +137,7 @@ class Policy:
         alone, so the episode replays the same whatever ran before it (`sim.evaluate_lib.run_trial` passes the
         trial's scene seed). Without, the noise stream continues from the last episode.
         """
-        self._carry = initial_carry(self.model)
+        self._carry = self._initial_carry()
         if seed is not None:
             self._rng = jax.random.fold_in(self._seed_key, int(seed) & 0xFFFFFFFF)
             self._calls = 0

@@ -120,3 +120,44 @@ def test_paper_table_sh_writes_the_tables_where_RESULTS_says(tmp_path):
         assert "experiment's own note" in target.read_text() and (ROOT / "RESULTS.md").read_bytes() == project
     finally:  # a regression must not leave the project's file rewritten
         (ROOT / "RESULTS.md").write_bytes(project)
+
+
+def test_a_seed_ensemble_row_is_added_and_missing_rows_are_kept(tmp_path):
+    """An OUT holding only the seed ensemble's sort_blocks results (paper_table.sh's ENSEMBLE_SEEDS) adds its
+    rows to the previous file's tables, whose other rows are kept and said to be kept."""
+    names = ["red_1", "blue_1", "red_2", "blue_2"]
+    ensemble = {"members": ["r/sort_blocks_sage", "r/sort_blocks_sage_seed1", "r/sort_blocks_sage_seed2"],
+                "combine": "medoid"}
+    full = tmp_path / "full"
+    for m, last in (("sage", 0.85), ("dp", 0.0)):
+        p = full / "eval" / f"sort_blocks_{m}_distracting"
+        p.mkdir(parents=True)
+        p.joinpath("results.json").write_text(json.dumps({
+            "trials": 20, "stage_names": names, "cumulative_success": [1.0, 1.0, 0.9, last],
+            **({"sampling": {"guidance_scale": 1.0}} if m == "sage" else {})}))
+    p = full / "eval" / "sort_blocks_sage_endless"
+    p.mkdir(parents=True)
+    p.joinpath("results.json").write_text(json.dumps({
+        "trials": 3, "stage_names": names, "cumulative_success": [1.0] * 4, "sampling": {"guidance_scale": 1.0},
+        "endless": {"correct_grasps": [50, 50, 50], "mean": 50.0}}))
+    results = tmp_path / "RESULTS.md"
+    results.write_text(paper_table_text(full, None) + "\n" + paper_table.NOTES_MARK + "\n")
+    part = tmp_path / "part"
+    for variant, last in (("distracting", 0.95), ("endless", None)):
+        p = part / "eval" / f"sort_blocks_sage_ens_{variant}"
+        p.mkdir(parents=True)
+        p.joinpath("results.json").write_text(json.dumps({
+            "trials": 20 if last else 3, "stage_names": names, "cumulative_success": [1.0, 1.0, 1.0, last or 1.0],
+            "sampling": {"guidance_scale": 1.0}, "ensemble": ensemble,
+            **({} if last else {"endless": {"correct_grasps": [50, 49, 50], "mean": 49.7}})}))
+    text = paper_table_text(part, results)
+    table = text.split("## sort_blocks (distracting)")[1].split("\n## ")[0]
+    assert table.index("| SAGE, w = 1 | 1.00 | 1.00 | 0.90 | 0.85 | 20 |") < table.index(
+        "| SAGE, w = 1, 3-seed ensemble (medoid) | 1.00 | 1.00 | 1.00 | 0.95 | 20 |") < table.index(
+        "| Diffusion Policy | 1.00 | 1.00 | 0.90 | 0.00 | 20 |")
+    assert paper_table.KEPT_ROWS_NOTE + "SAGE, w = 1, Diffusion Policy." in table
+    endless = text.split("## sort_blocks endless")[1].split("\n## ")[0]
+    assert "| SAGE, w = 1 | [50, 50, 50] | 50.0 |" in endless
+    assert "| SAGE, w = 1, 3-seed ensemble (medoid) | [50, 49, 50] | 49.7 |" in endless
+    results.write_text(text)  # regenerating keeps the same text: each kept row once, the note once
+    assert paper_table_text(part, results) == text

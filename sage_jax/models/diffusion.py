@@ -92,6 +92,16 @@ def guided_epsilon(eps_state, eps_agnostic, guidance_scale):
     return eps_state + guidance_scale * (eps_state - eps_agnostic)
 
 
+def ensemble_epsilon(member_eps):
+    """A seed ensemble's ε at one denoising step: the mean of its K members' (guided) ε, ε̄ = (1/K) Σ_k ε̃_k.
+    Not in the paper: several trainings of one model, to average out what a training seed decides. With
+    one member, that member's ε itself (bit for bit); under x0 prediction the mean ε is the mean x̂0's."""
+    member_eps = list(member_eps)
+    if len(member_eps) == 1:
+        return member_eps[0]
+    return sum(member_eps[1:], member_eps[0]) / len(member_eps)
+
+
 def guidance_at(t, guidance_scale: float, min_timestep: int):
     """The guidance scale w of the denoising step at timestep ``t``: w where t >= min_timestep, else 0
     (ε(m_t) alone). ``min_timestep = 0`` guides every step, as the paper does; a guidance interval

@@ -180,28 +180,52 @@ def sample_actions(model: SAGE, params, schedule: diffusion.Schedule, cond_state
     per denoising step and are combined by `diffusion.guided_epsilon`; with ``guidance_min_noise`` > 0
     only the steps at timesteps >= that share of the training timesteps are guided (`diffusion.guidance_at`).
     """
+    return sample_actions_ensemble(
+        model, (params,), schedule, (cond_state,), None if cond_agnostic is None else (cond_agnostic,), rng,
+        guidance_scale=guidance_scale, num_inference_steps=num_inference_steps, sampler=sampler, clip=clip,
+        prediction_type=prediction_type, guidance_min_noise=guidance_min_noise)
+
+
+def sample_actions_ensemble(model: SAGE, member_params: Sequence, schedule: diffusion.Schedule,
+                            member_cond_state: Sequence, member_cond_agnostic: Sequence | None, rng, *,
+                            guidance_scale: float, num_inference_steps: int, sampler: str = "ddim",
+                            clip: bool = True, prediction_type: str = "epsilon", guidance_min_noise: float = 0.0):
+    """`sample_actions` for K models of one architecture (a seed ensemble): one chain from one x_T, each
+    denoising step with `diffusion.ensemble_epsilon` of the members' guided ε, each member conditioned on
+    its own m_t (and e_t). With one member this is `sample_actions` exactly.
+    """
     s = model.spec
-    b = cond_state.shape[0]
+    k = len(member_params)
+    if k < 1 or len(member_cond_state) != k or (member_cond_agnostic is not None and len(member_cond_agnostic) != k):
+        raise ValueError(f"sample_actions_ensemble: {k} members' params, {len(member_cond_state)} m_t and "
+                         f"{'no' if member_cond_agnostic is None else len(member_cond_agnostic)} e_t; expected one each")
+    b = member_cond_state[0].shape[0]
     rng_init, rng_chain = jax.random.split(rng)
     x_init = jax.random.normal(rng_init, (b, s.horizon, s.action_dim), jnp.float32)
-    guided = cond_agnostic is not None and guidance_scale != 0.0
+    guided = member_cond_agnostic is not None and guidance_scale != 0.0
     min_t = diffusion.guidance_min_timestep(schedule, guidance_min_noise)
-    cond = jnp.concatenate([cond_state, cond_agnostic], 0) if guided else cond_state
+    conds = tuple(jnp.concatenate([cs, ca], 0) if guided else cs
+                  for cs, ca in zip(member_cond_state, member_cond_agnostic or member_cond_state))
 
     def prepare_films(ts):
-        """The FiLM vectors of every step, when they are small enough (None: the UNet computes them)."""
-        make = lambda p, c: films_per_step(p, ts, c, s.step_embed_dim)  # noqa: E731
-        shapes = jax.eval_shape(make, params["noise_predictor"], cond)
+        """The FiLM vectors of every step and member, when they are small enough (None: the UNet computes them)."""
+        def make(ps, cs):
+            return tuple(films_per_step(p["noise_predictor"], ts, c, s.step_embed_dim) for p, c in zip(ps, cs))
+        shapes = jax.eval_shape(make, tuple(member_params), conds)
         size = sum(x.size * x.dtype.itemsize for x in jax.tree.leaves(shapes))
-        return make(params["noise_predictor"], cond) if size <= FILM_PRECOMPUTE_MAX_BYTES else None
+        return make(tuple(member_params), conds) if size <= FILM_PRECOMPUTE_MAX_BYTES else None
 
-    def eps_fn(x, t, step_films=None):
+    def member_eps(params, cond, x, t, films):
         xb = jnp.concatenate([x, x], 0) if guided else x
-        out = epsilon(model, params, xb, jnp.full((xb.shape[0],), t, jnp.int32), cond, step_films)
+        out = epsilon(model, params, xb, jnp.full((xb.shape[0],), t, jnp.int32), cond, films)
         eps = diffusion.epsilon_from_output(schedule, prediction_type, xb, out, t)
         if guided:
             return diffusion.guided_epsilon(eps[:b], eps[b:], diffusion.guidance_at(t, guidance_scale, min_t))
         return eps
+
+    def eps_fn(x, t, step_films=None):
+        films = (None,) * k if step_films is None else step_films
+        return diffusion.ensemble_epsilon([member_eps(p, c, x, t, f) for p, c, f in zip(member_params, conds, films)])
 
     if sampler == "ddim":
         return diffusion.sample_ddim(schedule, eps_fn, x_init, num_inference_steps, clip, prepare_films)

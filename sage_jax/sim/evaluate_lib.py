@@ -283,6 +283,10 @@ def evaluate(policy, task: str, trials: int = 20, out=None, *, video: bool = Fal
         "weights_dtype": getattr(policy, "weights_dtype", "float32"),
         "per_trial": per_trial,
     }
+    members = (getattr(policy, "assets", None) or {}).get("members")
+    if members:  # a seed ensemble (sage_jax.policy_ensemble): its checkpoints and their steps
+        summary["ensemble"] = {"members": list(members), "steps": list(policy.assets.get("member_steps", [])),
+                               "combine": policy.assets.get("combine")}
     if endless:
         g = [r.get("correct_grasps", 0) for r in per_trial]
         summary["endless"] = {"correct_grasps": g, "mean": float(np.mean(g)) if g else 0.0,
