@@ -7,6 +7,7 @@
 # where it stopped. It prints where it stands before each step.
 #   bash launch/paper_table.sh [OUT]        (default results/paper; CONFIG=configs/sim_gpu.py on a GPU)
 #   METHODS=sage bash launch/paper_table.sh (SAGE on every task first; the baseline in a later sitting)
+#   ENSEMBLE_SEEDS=sort_blocks=1,2 bash launch/paper_table.sh (also a 3-seed ensemble of SAGE on sort_blocks)
 # The demonstrations are made the way RESULTS.md's readings found best for SAGE: DART-style disturbances
 # (PERTURB=0.03), near misses that are retried (NEAR_MISS=0.1), and push_buttons recorded on its clutter
 # variant (extra buttons in colours the distracting variant does not use), and sort_blocks recorded on its
