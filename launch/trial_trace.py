@@ -21,10 +21,12 @@ import json
 
 from absl import app, flags
 
+from sage_jax.policy_api import ENSEMBLE_COMBINE
+
 FLAGS = flags.FLAGS
 flags.DEFINE_string("checkpoint", None, "Checkpoint directory, or a comma-separated list of them (a seed "
                     "ensemble, as sage_jax.evaluate's flag).", required=True)
-flags.DEFINE_enum("ensemble_combine", "mean_epsilon", ["mean_epsilon", "medoid"],
+flags.DEFINE_enum("ensemble_combine", "mean_epsilon", list(ENSEMBLE_COMBINE),
                   "With several --checkpoint: how the members make a chunk, as sage_jax.evaluate's flag.")
 flags.DEFINE_integer("step", None, "Checkpoint step (default: the latest).")
 flags.DEFINE_string("task", "push_buttons", "task[:variant], e.g. push_buttons or sort_blocks:distracting.")

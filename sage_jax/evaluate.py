@@ -18,6 +18,7 @@ from pathlib import Path
 from absl import app, flags
 
 from sage_jax.models.precision import WEIGHTS_DTYPES
+from sage_jax.policy_api import ENSEMBLE_COMBINE
 from sage_jax.sim.registry import list_tasks
 
 _CHECKPOINT = flags.DEFINE_string("checkpoint", None, "checkpoint directory (sage_jax.policy.Policy.load), or a "
@@ -41,7 +42,7 @@ _GUIDANCE_MIN_NOISE = flags.DEFINE_float("guidance_min_noise", None, "guide only
 _INFER_STEPS = flags.DEFINE_integer("inference_steps", None, "denoising steps per chunk (default: the checkpoint's)")
 _STEPS_PER_CHUNK = flags.DEFINE_integer("steps_per_chunk", 0, "sample a chunk every this many steps "
                                         "(1..n_action_steps; 0 = the checkpoint's n_action_steps)")
-_COMBINE = flags.DEFINE_enum("ensemble_combine", "mean_epsilon", ["mean_epsilon", "medoid"],
+_COMBINE = flags.DEFINE_enum("ensemble_combine", "mean_epsilon", list(ENSEMBLE_COMBINE),
                              "with several --checkpoint: denoise one chunk with the members' mean ε, or let each "
                              "member denoise its own and take the one closest to the others (medoid)")
 _WEIGHTS_DTYPE = flags.DEFINE_enum("weights_dtype", "float32", list(WEIGHTS_DTYPES),

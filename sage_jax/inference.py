@@ -22,6 +22,7 @@ from sage_jax.models import diffusion
 from sage_jax.models.sage import (SAGE, encode_frames, sample_actions, sample_actions_ensemble, stack_observation_steps,
                                   transition_fn)
 from sage_jax.models.state_transition import state_recurrence
+from sage_jax.policy_api import check_ensemble_combine
 from sage_jax.training import images as image_ops
 
 
@@ -99,9 +100,6 @@ def ensemble_stage_step(model: SAGE, member_params, carries, observation, cfg: S
     return tuple(o[0] for o in outs), probs, tuple(o[2] for o in outs), tuple(o[3] for o in outs)
 
 
-ENSEMBLE_COMBINE = ("mean_epsilon", "medoid")
-
-
 def medoid_chunk(chunks):
     """The members' chunks [K, B, T, A] -> [B, T, A]: per row, the chunk with the least summed distance to the
     others (a vote: where most members head for one block, one of their chunks, never a blend of two modes)."""
@@ -116,8 +114,7 @@ def ensemble_policy_step(model: SAGE, schedule: diffusion.Schedule, member_param
     sampled once from the mean of their ε (``combine="mean_epsilon"``, `sample_actions_ensemble`) or sampled
     by each member from one x_T and voted on (``"medoid"``, `medoid_chunk`).
     Returns (carries, mean stage_probs, chunk)."""
-    if combine not in ENSEMBLE_COMBINE:
-        raise ValueError(f"ensemble combine={combine!r}: expected one of {ENSEMBLE_COMBINE}")
+    check_ensemble_combine(combine)
     carries, probs, ms, es = ensemble_stage_step(model, member_params, carries, observation, cfg, stage_override)
     agnostic = es if model.spec.use_state else None
     sample = functools.partial(sample_actions_ensemble, model, schedule=schedule, rng=rng,

@@ -76,6 +76,17 @@ class PolicyLike(Protocol):
         """
 
 
+# how a seed ensemble (sage_jax.policy_ensemble) makes one chunk from its members'
+ENSEMBLE_COMBINE = ("mean_epsilon", "medoid")
+
+
+def check_ensemble_combine(combine: str) -> str:
+    """``combine`` if it names one of ENSEMBLE_COMBINE, else a ValueError that lists them."""
+    if combine not in ENSEMBLE_COMBINE:
+        raise ValueError(f"ensemble combine={combine!r}: expected one of {', '.join(ENSEMBLE_COMBINE)}")
+    return combine
+
+
 def check_steps_per_chunk(steps_per_chunk: int | None, spec: PolicySpec) -> int:
     """The re-planning period of `evaluate` and `run_robot`: ``steps_per_chunk`` (None or 0: the spec's
     n_action_steps), checked against the chunk's length; the ValueError names the flag."""

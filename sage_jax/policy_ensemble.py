@@ -7,9 +7,10 @@
 Every member keeps its own stage estimate (its own encoder and state transition network: the members'
 m_t live in different spaces); one action chunk is denoised from one x_T with, at each step, the mean of
 the members' guided ε (`sage_jax.inference.ensemble_policy_step`; or, with ``combine="medoid"``, each
-member denoises its own chunk from that x_T and the one closest to the others is taken), and mapped to the stored layout with
-the first member's normalisation. ``out.stage_probs`` is the members' mean estimate. Not in the paper: the training seed alone moves a sort_blocks success rate by up to 18
-trials in 60 here (RESULTS.md), and a mean over trainings is the usual remedy. The members must share
+member denoises its own chunk from that x_T and the one closest to the others is taken), and mapped to
+the stored layout with the first member's normalisation. ``out.stage_probs`` is the members' mean
+estimate. Not in the paper: the training seed alone moves a sort_blocks success rate by up to 18 trials
+in 60 here (RESULTS.md), and a mean over trainings is the usual remedy. The members must share
 the architecture, the data layout and normalisation and the sampler, or they are refused with both
 sides shown. A chunk costs K times one member's.
 """
@@ -18,10 +19,10 @@ from __future__ import annotations
 
 from typing import Sequence
 
-from sage_jax.inference import ENSEMBLE_COMBINE, ensemble_policy_step, ensemble_stage_step, initial_carry
+from sage_jax.inference import ensemble_policy_step, ensemble_stage_step, initial_carry
 from sage_jax.models import precision
 from sage_jax.policy import Policy
-from sage_jax.policy_api import check_sampling_overrides
+from sage_jax.policy_api import check_ensemble_combine, check_sampling_overrides
 
 # what the members of an ensemble must share exactly, as (the checkpoint's asset, what it is)
 SHARED_ASSETS = (("model_spec", "architecture"), ("policy_spec", "observation/action spec"))
@@ -73,12 +74,10 @@ def check_members(names: Sequence[str], assets: Sequence[dict], samplings: Seque
 
 class EnsemblePolicy(Policy):
     """A `Policy` whose ``params`` is a tuple of K members' parameter trees (and its carry K carries);
-    ``combine``: how the members make one chunk (`sage_jax.inference.ENSEMBLE_COMBINE`)."""
+    ``combine``: how the members make one chunk (`sage_jax.policy_api.ENSEMBLE_COMBINE`)."""
 
     def __init__(self, *args, combine: str = "mean_epsilon", **kwargs):
-        if combine not in ENSEMBLE_COMBINE:
-            raise ValueError(f"ensemble combine={combine!r}: expected one of {', '.join(ENSEMBLE_COMBINE)}")
-        self.combine = combine
+        self.combine = check_ensemble_combine(combine)
         super().__init__(*args, **kwargs)
 
     @classmethod
