@@ -79,6 +79,7 @@ class EnsemblePolicy(Policy):
     def __init__(self, *args, combine: str = "mean_epsilon", **kwargs):
         self.combine = check_ensemble_combine(combine)
         super().__init__(*args, **kwargs)
+        self.member_robot_limits = [self.robot_limits] * len(self.params)  # each member's config.robot (`load`)
 
     @classmethod
     def load(cls, checkpoints: Sequence[str], *, step: int | None = None, guidance_scale: float | None = None,
@@ -98,7 +99,9 @@ class EnsemblePolicy(Policy):
         first["params"] = tuple(precision.inference_weights(p["params"], weights_dtype) for p in parts)
         first["assets"] = {**first["assets"], "members": checkpoints,
                            "member_steps": [p["checkpoint_step"] for p in parts], "combine": combine}
-        return cls(**first, seed=seed, weights_dtype=weights_dtype, combine=combine)
+        policy = cls(**first, seed=seed, weights_dtype=weights_dtype, combine=combine)
+        policy.member_robot_limits = [dict(p["config"].get("robot", {})) for p in parts]
+        return policy
 
     @property
     def members(self) -> int:
@@ -120,12 +123,18 @@ class EnsemblePolicy(Policy):
                 lambda p, c, o, r, ov: ensemble_policy_step(model, schedule, p, c, o, r, cfg, ov, self.combine))
 
 
-def load_policy(checkpoint: str, combine: str = "mean_epsilon", **kwargs) -> Policy:
-    """`Policy.load` of one checkpoint directory, or `EnsemblePolicy.load` of a comma-separated list of them
-    (the ``--checkpoint`` and ``--ensemble_combine`` flags of `sage_jax.evaluate`)."""
+def checkpoint_names(checkpoint: str) -> list[str]:
+    """The directories of a ``--checkpoint`` value: one, or a comma-separated list of an ensemble's members."""
     names = [c.strip() for c in str(checkpoint).split(",")]
     if any(not c for c in names):
         raise ValueError(f"checkpoint {checkpoint!r}: an empty name in the comma-separated list")
+    return names
+
+
+def load_policy(checkpoint: str, combine: str = "mean_epsilon", **kwargs) -> Policy:
+    """`Policy.load` of one checkpoint directory, or `EnsemblePolicy.load` of a comma-separated list of them
+    (the ``--checkpoint`` and ``--ensemble_combine`` flags of `sage_jax.evaluate` and `sage_jax.run_robot`)."""
+    names = checkpoint_names(checkpoint)
     if len(names) == 1:
         return Policy.load(names[0], **kwargs)
     return EnsemblePolicy.load(names, combine=combine, **kwargs)

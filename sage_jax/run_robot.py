@@ -7,6 +7,10 @@
     # the simulated robot (MuJoCo scene of the checkpoint's task), camera rendered from that scene
     python -m sage_jax.run_robot --checkpoint DIR --robot sim --camera sim --max_duration 60
 
+    # a seed ensemble: three trainings of one recipe, each chunk the medoid of their three chunks
+    python -m sage_jax.run_robot --checkpoint runs/s0,runs/s1,runs/s2 --ensemble_combine medoid --robot sim \\
+        --camera sim
+
     # the ur5 path end to end without an arm: an emulated controller on a loopback address,
     # backed by the sim scene; --camera sim renders that scene (tests and dry runs only)
     python -m sage_jax.run_robot --checkpoint DIR --robot ur5 --robot_ip 127.0.0.2 --emulate --camera sim
@@ -27,9 +31,15 @@ import sys
 from absl import app, flags
 
 from sage_jax.models.precision import WEIGHTS_DTYPES
+from sage_jax.policy_api import ENSEMBLE_COMBINE
 
 FLAGS = flags.FLAGS
-flags.DEFINE_string("checkpoint", None, "Checkpoint directory (sage_jax.train); its runtime.json may hold 'safety' limits.")
+flags.DEFINE_string("checkpoint", None, "Checkpoint directory (sage_jax.train); its runtime.json may hold 'safety' "
+                    "limits. A comma-separated list runs the trainings as one seed ensemble (their limits must agree; "
+                    "a chunk costs one member's times their number).")
+flags.DEFINE_enum("ensemble_combine", "mean_epsilon", list(ENSEMBLE_COMBINE),
+                  "An ensemble's chunk: denoised with the members' mean ε, or each member's own, the one nearest the "
+                  "others taken (sage_jax.policy_ensemble).")
 flags.DEFINE_enum("robot", "ur5", ["ur5", "sim"], "Robot backend.")
 flags.DEFINE_string("robot_ip", "127.0.0.1", "UR controller address (ur5).")
 flags.DEFINE_string("camera", "0", "OpenCV device index or path, or 'sim' (render the simulated scene: --robot sim or "
@@ -102,7 +112,8 @@ def main(argv):
                     emulate=FLAGS.emulate, watchdog_hz=FLAGS.watchdog_hz,
                     rt_priority=FLAGS.rt_priority, servo_process=FLAGS.servo_process,
                     guidance_scale=FLAGS.guidance_scale, inference_steps=FLAGS.inference_steps,
-                    weights_dtype=FLAGS.weights_dtype, guidance_min_noise=FLAGS.guidance_min_noise)
+                    weights_dtype=FLAGS.weights_dtype, guidance_min_noise=FLAGS.guidance_min_noise,
+                    ensemble_combine=FLAGS.ensemble_combine)
     result = run(cfg, log=lambda *a: print(*a, flush=True))
     if FLAGS.summary_json:
         with open(FLAGS.summary_json, "w") as f:

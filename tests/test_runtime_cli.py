@@ -25,6 +25,7 @@ def _cli(*args, timeout=60):
     (["--checkpoint", "/nonexistent", "--inject_states", "a b"], "--inject_states"),
     (["--checkpoint", "/nonexistent", "--robot", "ur5", "--camera", "sim"], "--camera sim"),
     (["--checkpoint", "/nonexistent", "--robot", "sim", "--camera", "sim"], "--checkpoint"),
+    (["--checkpoint", "/nonexistent,", "--robot", "sim", "--camera", "sim"], "an empty name in the comma-separated"),
 ])
 def test_cli_flag_errors_exit_2_naming_the_flag(args, needle):
     p = _cli(*args)

@@ -67,3 +67,18 @@ def test_trained_checkpoint_completes_push_buttons(solving_checkpoint, tmp_path,
         assert any(x.startswith("stopScript") for x in s["shutdown"]), s["shutdown"]
     ds = check_recording(rec, min_ticks=10)
     assert ds.read_labels(0).stage.max() == 2  # the recorded predicted stages went through all three
+
+
+def test_a_seed_ensemble_completes_push_buttons_on_the_sim_robot(solving_checkpoint, tmp_path):
+    """`--checkpoint A,B`: one trained checkpoint twice, voted chunk by chunk (medoid), drives the robot as
+    that checkpoint does; the members' limits are checked and the log names the ensemble."""
+    ckpt, task, scene = solving_checkpoint
+    summary = tmp_path / "summary.json"
+    p = _run_robot("--checkpoint", f"{ckpt},{ckpt}", "--ensemble_combine", "medoid", "--robot", "sim",
+                   "--camera", "sim", "--sim_task", task, "--sim_seed", str(scene), "--max_duration", "40",
+                   "--summary_json", str(summary), "--inference_budget", "1.0", "--max_frame_age", "2.0")
+    out = p.stdout + p.stderr
+    assert p.returncode == 0, out[-3000:]
+    assert "a seed ensemble of 2 trainings (medoid)" in out
+    ep = json.loads(summary.read_text())["episodes"][0]
+    assert ep["task_status"]["stages_completed"] == 3, (ep, out[-2000:])

@@ -85,6 +85,28 @@ def test_limits_from_flags_and_checkpoint(tmp_path):
         safety.parse_floats("1 2", 3, "workspace_low")
 
 
+def test_an_ensembles_members_must_bring_the_same_limits(tmp_path):
+    from types import SimpleNamespace
+
+    from sage_jax.runtime.runner import RunConfig, _limits
+
+    robot = {"workspace_low": [0, 0, 0], "workspace_high": [1, 1, 1], "max_linear_speed": 0.2}
+    a, b = tmp_path / "a", tmp_path / "b"
+    a.mkdir(), b.mkdir()
+    policy = SimpleNamespace(robot_limits=robot, member_robot_limits=[robot, dict(robot)])
+    lim = _limits(RunConfig(checkpoint=f"{a},{b}", robot="ur5"), policy)
+    assert lim.workspace_high == (1, 1, 1) and lim.max_pos_speed == 0.2  # both members' config.robot
+    policy.member_robot_limits[1] = {**robot, "max_linear_speed": 0.5}
+    with pytest.raises(ValueError, match=r"ensemble member .*b brings other safety limits(.|\n)*max_pos_speed=0.5"):
+        _limits(RunConfig(checkpoint=f"{a},{b}", robot="ur5"), policy)
+    policy.member_robot_limits[1] = robot  # the same config.robot, but b's runtime.json sets another box
+    (b / "runtime.json").write_text(json.dumps({"safety": {"workspace_low": [0, 0, 0], "workspace_high": [2, 2, 2]}}))
+    with pytest.raises(ValueError, match=r"member .*b brings other(.|\n)*workspace_high=\(2.0, 2.0, 2.0\)"):
+        _limits(RunConfig(checkpoint=f"{a},{b}", robot="ur5"), policy)
+    (a / "runtime.json").write_text((b / "runtime.json").read_text())  # both now: the runtime.json's limits
+    assert _limits(RunConfig(checkpoint=f"{a},{b}", robot="ur5"), policy).workspace_high == (2, 2, 2)
+
+
 def test_to_policy_input_center_crops_then_resizes():
     img = np.zeros((480, 640, 3), np.uint8)
     img[:, 80:560] = 255  # the centre 480x480 square is white, the side bands black

@@ -70,6 +70,7 @@ class RunConfig:
     guidance_min_noise: Optional[float] = None  # guided share of the denoising chain; None = the checkpoint's
     inference_steps: Optional[int] = None  # denoising steps per chunk; None = the checkpoint's
     weights_dtype: str = "float32"  # noise predictor conv weights at inference ('bfloat16', 'int8': faster chunks on CPU)
+    ensemble_combine: str = "mean_epsilon"  # a comma-separated checkpoint: how its members make one chunk
 
 
 @dataclasses.dataclass
@@ -148,38 +149,69 @@ def _validate(cfg: RunConfig, injected_scene: bool = False) -> None:
                              guidance_min_noise=cfg.guidance_min_noise)
     from sage_jax.models.precision import check_weights_dtype
     check_weights_dtype(cfg.weights_dtype, name="--weights_dtype")
+    from sage_jax.policy_api import ENSEMBLE_COMBINE
+    if cfg.ensemble_combine not in ENSEMBLE_COMBINE:
+        raise ValueError(f"--ensemble_combine: {cfg.ensemble_combine!r}, expected one of {', '.join(ENSEMBLE_COMBINE)}")
 
 
 def _load_policy(cfg: RunConfig):
+    """One checkpoint directory, or a comma-separated list of them: a seed ensemble (`EnsemblePolicy`)."""
     if not cfg.checkpoint:
-        raise ValueError("--checkpoint: required (a checkpoint directory written by sage_jax.train)")
+        raise ValueError("--checkpoint: required (a checkpoint directory written by sage_jax.train, or a "
+                         "comma-separated list of them)")
     try:
-        from sage_jax.policy import Policy
+        from sage_jax.policy_ensemble import load_policy
     except ImportError as e:
         raise ValueError(f"--checkpoint: cannot load policies, sage_jax.policy is missing ({e})") from e
     try:
-        return Policy.load(cfg.checkpoint, guidance_scale=cfg.guidance_scale, inference_steps=cfg.inference_steps,
-                           weights_dtype=cfg.weights_dtype, guidance_min_noise=cfg.guidance_min_noise)
+        return load_policy(cfg.checkpoint, combine=cfg.ensemble_combine, guidance_scale=cfg.guidance_scale,
+                           inference_steps=cfg.inference_steps, weights_dtype=cfg.weights_dtype,
+                           guidance_min_noise=cfg.guidance_min_noise)
     except Exception as e:  # noqa: BLE001 -- a bad checkpoint is a configuration error
         msg = str(e) if "--checkpoint" in str(e) else f"--checkpoint {cfg.checkpoint}: could not load the policy: {e}"
         raise ValueError(msg) from e
 
 
+def _checkpoint_limits(checkpoint: str, robot: dict) -> SafetyLimits | None:
+    """One checkpoint's limits: its runtime.json 'safety', else its config.robot (``robot``), else None."""
+    base = safety.load_checkpoint_limits(checkpoint)
+    if base is None and robot:
+        where = f"--checkpoint {checkpoint} config.robot"
+        try:
+            base = SafetyLimits.from_mapping({
+                "workspace_low": robot["workspace_low"], "workspace_high": robot["workspace_high"],
+                **({"max_pos_speed": float(robot["max_linear_speed"])} if "max_linear_speed" in robot else {}),
+                **({"max_rot_speed": float(robot["max_angular_speed"])} if "max_angular_speed" in robot else {})},
+                where)
+        except KeyError as e:
+            raise ValueError(f"{where}: missing key {e}") from e
+    return base
+
+
+def _policy_limits(cfg: RunConfig, policy) -> SafetyLimits | None:
+    """The checkpoint's limits; an ensemble's members must bring the same ones (or none), else a ValueError
+    that shows both: the arm is never driven by the limits of one member picked silently."""
+    if not cfg.checkpoint:
+        return None
+    from sage_jax.policy_ensemble import checkpoint_names
+
+    names = checkpoint_names(cfg.checkpoint)
+    robots = list(getattr(policy, "member_robot_limits", None) or [getattr(policy, "robot_limits", None)])
+    if len(robots) != len(names):  # a policy given to run() that is not the checkpoint's ensemble
+        robots = [getattr(policy, "robot_limits", None)] * len(names)
+    limits = [_checkpoint_limits(name, dict(robot or {})) for name, robot in zip(names, robots)]
+    for name, other in zip(names[1:], limits[1:]):
+        if other != limits[0]:
+            raise ValueError(f"--checkpoint: ensemble member {name} brings other safety limits than {names[0]} "
+                             f"(runtime.json 'safety', else config.robot); write the same 'safety' into each "
+                             f"member's runtime.json:\n  {names[0]}: {limits[0]}"
+                             f"\n  {name}: {other}")
+    return limits[0]
+
+
 def _limits(cfg: RunConfig, policy, env=None) -> SafetyLimits:
     """Flags > the checkpoint's runtime.json 'safety' > the checkpoint's config.robot > (sim only) the env's box."""
-    base = safety.load_checkpoint_limits(cfg.checkpoint) if cfg.checkpoint else None
-    if base is None:
-        robot = dict(getattr(policy, "robot_limits", None) or {})
-        if robot:
-            where = f"--checkpoint {cfg.checkpoint} config.robot"
-            try:
-                base = SafetyLimits.from_mapping({
-                    "workspace_low": robot["workspace_low"], "workspace_high": robot["workspace_high"],
-                    **({"max_pos_speed": float(robot["max_linear_speed"])} if "max_linear_speed" in robot else {}),
-                    **({"max_rot_speed": float(robot["max_angular_speed"])} if "max_angular_speed" in robot else {})},
-                    where)
-            except KeyError as e:
-                raise ValueError(f"{where}: missing key {e}") from e
+    base = _policy_limits(cfg, policy)
     overrides = dict(max_pos_speed=cfg.max_pos_speed, max_rot_speed=cfg.max_rot_speed,
                      workspace_tolerance=cfg.workspace_tolerance)
     if base is None and cfg.workspace_low is None and cfg.robot == "sim":
@@ -240,8 +272,10 @@ def run(cfg: RunConfig, *, policy=None, backend=None, camera=None, env=None, emu
             if emulator_box:
                 emulator = emulator_box[0]
                 started.append(("emulator", emulator.stop))
+        members = getattr(policy, "members", 1)
         log(f"robot: {backend.name} at {cfg.robot_ip if backend.name == 'ur5' else 'in-process'}; "
-            f"policy: {spec.describe()}")
+            f"policy: {spec.describe()}"
+            + (f"; a seed ensemble of {members} trainings ({policy.combine})" if members > 1 else ""))
         started.append(("backend", None))  # shutdown() copes with half-made connections
         backend.connect()
         state0 = backend.state()
