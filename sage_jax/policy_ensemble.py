@@ -76,10 +76,12 @@ class EnsemblePolicy(Policy):
     """A `Policy` whose ``params`` is a tuple of K members' parameter trees (and its carry K carries);
     ``combine``: how the members make one chunk (`sage_jax.policy_api.ENSEMBLE_COMBINE`)."""
 
-    def __init__(self, *args, combine: str = "mean_epsilon", **kwargs):
+    def __init__(self, *args, combine: str = "mean_epsilon", member_robot_limits: Sequence[dict] | None = None,
+                 **kwargs):
         self.combine = check_ensemble_combine(combine)
         super().__init__(*args, **kwargs)
-        self.member_robot_limits = [self.robot_limits] * len(self.params)  # each member's config.robot (`load`)
+        # each member's config.robot (its safety limits), which `sage_jax.run_robot` checks agree
+        self.member_robot_limits = [dict(r) for r in member_robot_limits or [self.robot_limits] * len(self.params)]
 
     @classmethod
     def load(cls, checkpoints: Sequence[str], *, step: int | None = None, guidance_scale: float | None = None,
@@ -99,9 +101,8 @@ class EnsemblePolicy(Policy):
         first["params"] = tuple(precision.inference_weights(p["params"], weights_dtype) for p in parts)
         first["assets"] = {**first["assets"], "members": checkpoints,
                            "member_steps": [p["checkpoint_step"] for p in parts], "combine": combine}
-        policy = cls(**first, seed=seed, weights_dtype=weights_dtype, combine=combine)
-        policy.member_robot_limits = [dict(p["config"].get("robot", {})) for p in parts]
-        return policy
+        return cls(**first, seed=seed, weights_dtype=weights_dtype, combine=combine,
+                   member_robot_limits=[p["config"].get("robot", {}) for p in parts])
 
     @property
     def members(self) -> int:
