@@ -13,9 +13,10 @@ import sys
 from pathlib import Path
 
 # (eval directory tag, row label); sage_w0 is the same SAGE checkpoint sampled with guidance off, sage_ens
-# SAGE's run with its trainings of other seeds as one seed ensemble (paper_table.sh's ENSEMBLE_SEEDS)
+# SAGE's run with its trainings of other seeds as one seed ensemble (paper_table.sh's ENSEMBLE_SEEDS), and
+# sage_ens_w0 that ensemble sampled with guidance off
 METHODS = (("sage", "SAGE"), ("sage_w0", "SAGE, w = 0 (no guidance)"), ("sage_ens", "SAGE, seed ensemble"),
-           ("dp", "Diffusion Policy"))
+           ("sage_ens_w0", "SAGE, seed ensemble, w = 0 (no guidance)"), ("dp", "Diffusion Policy"))
 PAPER_DP_LAST = {"sort_blocks": 0.25, "push_buttons": 0.40, "wipe_dish": 0.35}
 TASKS = ("push_buttons", "sort_blocks", "wipe_dish")  # the order of the tables
 NOTES_MARK = "<!-- readings below: kept by launch/paper_table.py when the tables are regenerated -->"
@@ -34,7 +35,8 @@ def row_label(label: str, result: dict | None) -> str:
         return label
     ensemble = (result or {}).get("ensemble")
     if ensemble:
-        return f"SAGE, w = {float(w):g}, {len(ensemble['members'])}-seed ensemble ({ensemble.get('combine')})"
+        return (f"SAGE, w = {float(w):g}, {len(ensemble['members'])}-seed ensemble ({ensemble.get('combine')})"
+                + (" (no guidance)" if float(w) == 0 else ""))
     return f"SAGE, w = {float(w):g}" + (" (no guidance)" if float(w) == 0 else "")
 
 
@@ -50,7 +52,10 @@ def old_method_rows(old: dict, heading: str) -> dict[str, str]:
 def row_method(label: str) -> str | None:
     """The METHODS tag a table row's label belongs to (None: not a method's row)."""
     if label.startswith("SAGE"):
-        return "sage_ens" if "ensemble" in label else ("sage_w0" if "(no guidance)" in label else "sage")
+        unguided = "(no guidance)" in label
+        if "ensemble" in label:
+            return "sage_ens_w0" if unguided else "sage_ens"
+        return "sage_w0" if unguided else "sage"
     return "dp" if label.startswith("Diffusion Policy") else None
 
 

@@ -74,7 +74,8 @@ METHODS=${METHODS:-"sage dp"}
 # SAGE trained again with other seeds, per task as task=seed,seed (empty: none; runs ${task}_sage_seedN):
 # SAGE's run and these act as one seed ensemble (sage_jax/policy_ensemble.py: sage_jax.evaluate with the runs
 # comma-separated, --ensemble_combine ENSEMBLE_COMBINE, medoid: each member denoises its own chunk and the
-# one nearest the others is taken), evaluated with the trained guidance scale as the "seed ensemble" rows
+# one nearest the others is taken), evaluated with the trained guidance scale and with w = 0 as the "seed
+# ensemble" rows
 ENSEMBLE_SEEDS=${ENSEMBLE_SEEDS-}
 ENSEMBLE_COMBINE=${ENSEMBLE_COMBINE:-medoid}
 # the file the tables are written to. An experiment into its own OUT can write them beside its results
@@ -157,7 +158,10 @@ print($PLACEMENTS if is_endless(*parse_task(sys.argv[1])) else 0)" "$source_task
         train "$task/sage, seed $seed" "${run}_seed$seed" $flag --config.seed="$seed"
         members="$members,${run}_seed$seed"
       done
+      # as SAGE's run: with its trained guidance scale, and with guidance off
       evaluate_method sage_ens "sage seed ensemble ($members)" "$members" --ensemble_combine "$ENSEMBLE_COMBINE"
+      evaluate_method sage_ens_w0 "sage seed ensemble, w = 0 ($members)" "$members" \
+        --ensemble_combine "$ENSEMBLE_COMBINE" --guidance_scale 0
     fi
   done
 done

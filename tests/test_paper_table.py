@@ -143,21 +143,25 @@ def test_a_seed_ensemble_row_is_added_and_missing_rows_are_kept(tmp_path):
     results = tmp_path / "RESULTS.md"
     results.write_text(paper_table_text(full, None) + "\n" + paper_table.NOTES_MARK + "\n")
     part = tmp_path / "part"
-    for variant, last in (("distracting", 0.95), ("endless", None)):
-        p = part / "eval" / f"sort_blocks_sage_ens_{variant}"
-        p.mkdir(parents=True)
-        p.joinpath("results.json").write_text(json.dumps({
-            "trials": 20 if last else 3, "stage_names": names, "cumulative_success": [1.0, 1.0, 1.0, last or 1.0],
-            "sampling": {"guidance_scale": 1.0}, "ensemble": ensemble,
-            **({} if last else {"endless": {"correct_grasps": [50, 49, 50], "mean": 49.7}})}))
+    for tag, w in (("sage_ens", 1.0), ("sage_ens_w0", 0.0)):  # the ensemble with its guidance, and without
+        for variant, last in (("distracting", 0.95 - 0.05 * w), ("endless", None)):
+            p = part / "eval" / f"sort_blocks_{tag}_{variant}"
+            p.mkdir(parents=True)
+            p.joinpath("results.json").write_text(json.dumps({
+                "trials": 20 if last else 3, "stage_names": names,
+                "cumulative_success": [1.0, 1.0, 1.0, last or 1.0], "sampling": {"guidance_scale": w},
+                "ensemble": ensemble,
+                **({} if last else {"endless": {"correct_grasps": [50, 49 - int(w), 50], "mean": 49.7 - w / 3}})}))
     text = paper_table_text(part, results)
     table = text.split("## sort_blocks (distracting)")[1].split("\n## ")[0]
     assert table.index("| SAGE, w = 1 | 1.00 | 1.00 | 0.90 | 0.85 | 20 |") < table.index(
-        "| SAGE, w = 1, 3-seed ensemble (medoid) | 1.00 | 1.00 | 1.00 | 0.95 | 20 |") < table.index(
+        "| SAGE, w = 1, 3-seed ensemble (medoid) | 1.00 | 1.00 | 1.00 | 0.90 | 20 |") < table.index(
+        "| SAGE, w = 0, 3-seed ensemble (medoid) (no guidance) | 1.00 | 1.00 | 1.00 | 0.95 | 20 |") < table.index(
         "| Diffusion Policy | 1.00 | 1.00 | 0.90 | 0.00 | 20 |")
     assert paper_table.KEPT_ROWS_NOTE + "SAGE, w = 1, Diffusion Policy." in table
     endless = text.split("## sort_blocks endless")[1].split("\n## ")[0]
     assert "| SAGE, w = 1 | [50, 50, 50] | 50.0 |" in endless
-    assert "| SAGE, w = 1, 3-seed ensemble (medoid) | [50, 49, 50] | 49.7 |" in endless
+    assert "| SAGE, w = 1, 3-seed ensemble (medoid) | [50, 48, 50] | 49.4 |" in endless
+    assert "| SAGE, w = 0, 3-seed ensemble (medoid) (no guidance) | [50, 49, 50] | 49.7 |" in endless
     results.write_text(text)  # regenerating keeps the same text: each kept row once, the note once
     assert paper_table_text(part, results) == text
