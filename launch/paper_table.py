@@ -33,11 +33,11 @@ def row_label(label: str, result: dict | None) -> str:
     w = ((result or {}).get("sampling") or {}).get("guidance_scale")
     if not label.startswith("SAGE") or w is None:
         return label
+    unguided = " (no guidance)" if float(w) == 0 else ""
     ensemble = (result or {}).get("ensemble")
     if ensemble:
-        return (f"SAGE, w = {float(w):g}, {len(ensemble['members'])}-seed ensemble ({ensemble.get('combine')})"
-                + (" (no guidance)" if float(w) == 0 else ""))
-    return f"SAGE, w = {float(w):g}" + (" (no guidance)" if float(w) == 0 else "")
+        return f"SAGE, w = {float(w):g}, {len(ensemble['members'])}-seed ensemble ({ensemble.get('combine')}){unguided}"
+    return f"SAGE, w = {float(w):g}{unguided}"
 
 
 def old_method_rows(old: dict, heading: str) -> dict[str, str]:

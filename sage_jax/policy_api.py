@@ -80,10 +80,11 @@ class PolicyLike(Protocol):
 ENSEMBLE_COMBINE = ("mean_epsilon", "medoid")
 
 
-def check_ensemble_combine(combine: str) -> str:
-    """``combine`` if it names one of ENSEMBLE_COMBINE, else a ValueError that lists them."""
+def check_ensemble_combine(combine: str, name: str = "ensemble combine") -> str:
+    """``combine`` if it names one of ENSEMBLE_COMBINE, else a ValueError that names ``name`` (a flag, say)
+    and lists them."""
     if combine not in ENSEMBLE_COMBINE:
-        raise ValueError(f"ensemble combine={combine!r}: expected one of {', '.join(ENSEMBLE_COMBINE)}")
+        raise ValueError(f"{name}={combine!r}: expected one of {', '.join(ENSEMBLE_COMBINE)}")
     return combine
 
 

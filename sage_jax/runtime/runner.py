@@ -149,9 +149,8 @@ def _validate(cfg: RunConfig, injected_scene: bool = False) -> None:
                              guidance_min_noise=cfg.guidance_min_noise)
     from sage_jax.models.precision import check_weights_dtype
     check_weights_dtype(cfg.weights_dtype, name="--weights_dtype")
-    from sage_jax.policy_api import ENSEMBLE_COMBINE
-    if cfg.ensemble_combine not in ENSEMBLE_COMBINE:
-        raise ValueError(f"--ensemble_combine: {cfg.ensemble_combine!r}, expected one of {', '.join(ENSEMBLE_COMBINE)}")
+    from sage_jax.policy_api import check_ensemble_combine
+    check_ensemble_combine(cfg.ensemble_combine, name="--ensemble_combine")
 
 
 def _load_policy(cfg: RunConfig):
@@ -196,8 +195,8 @@ def _policy_limits(cfg: RunConfig, policy) -> SafetyLimits | None:
     from sage_jax.policy_ensemble import checkpoint_names
 
     names = checkpoint_names(cfg.checkpoint)
-    robots = list(getattr(policy, "member_robot_limits", None) or [getattr(policy, "robot_limits", None)])
-    if len(robots) != len(names):  # a policy given to run() that is not the checkpoint's ensemble
+    robots = getattr(policy, "member_robot_limits", None)
+    if robots is None or len(robots) != len(names):  # one checkpoint, or a policy given to run() directly
         robots = [getattr(policy, "robot_limits", None)] * len(names)
     limits = [_checkpoint_limits(name, dict(robot or {})) for name, robot in zip(names, robots)]
     for name, other in zip(names[1:], limits[1:]):
