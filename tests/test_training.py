@@ -1,5 +1,6 @@
-"""Training launcher: resume equals an uninterrupted run, data parallel over 2 devices and over
-2 jax.distributed processes equals 1, NaN guard, config typos rejected."""
+"""Training launcher: resume equals an uninterrupted run, a second run of the same seed repeats its
+weights to the bit, data parallel over 2 devices and over 2 jax.distributed processes equals 1, NaN guard,
+config typos rejected."""
 
 import json
 import os
@@ -84,6 +85,23 @@ def test_without_ema_the_checkpoint_acts_with_the_trained_weights_and_resumes(tm
     assert max_difference(params, state["ema_params"]) == 0.0 and max_difference(params, state["params"]) > 0.0
     out = run(TRAIN + ["--workdir", str(tmp_path / "n"), data, "--config.train.steps=9"] + SMALL[1:], check=False)
     assert out.returncode != 0 and "train.ema" in out.stderr
+
+
+def test_the_same_config_and_seed_train_the_same_weights_to_the_bit(tmp_path, synthetic_dataset, uninterrupted):
+    """A second training of the same dataset, config and seed repeats every weight exactly, which is what
+    lets a retrained run stand for another (launch/same_weights.py says so); two steps of one run differ."""
+    run(TRAIN + ["--workdir", str(tmp_path / "again"), f"--config.dataset={synthetic_dataset.root}"] + SMALL)
+    tool = [sys.executable, str(ROOT / "launch" / "same_weights.py")]
+    out = run(tool + ["--a", str(uninterrupted), "--b", str(tmp_path / "again"), "--out", str(tmp_path / "same.json")])
+    same = json.loads((tmp_path / "same.json").read_text())
+    assert same["identical"] and same["bitwise_equal_arrays"] == same["arrays"] > 10 and "identical" in out.stdout
+    out = run(tool + ["--a", str(uninterrupted), "--step_a=3", "--b", str(uninterrupted), "--out", str(tmp_path / "d.json")])
+    diff = json.loads((tmp_path / "d.json").read_text())
+    assert diff["same_model"] and not diff["identical"] and diff["max_abs_difference"] > 0 and "different" in out.stdout
+    sys.path.insert(0, str(ROOT / "launch"))
+    import same_weights
+    other = same_weights.compare({"w": np.zeros((2, 3))}, {"w": np.zeros((3, 2)), "b": np.zeros(2)})
+    assert not other["same_model"] and other["only_in_b"] == ["b"] and other["shape_or_dtype_differs"] == ["w"]
 
 
 def test_two_host_devices_give_the_same_loss(tmp_path, synthetic_dataset, uninterrupted):
