@@ -63,8 +63,14 @@ def compare(a: dict, b: dict) -> dict:
 
 def main(argv):
     del argv
-    step_a, a = saved_params(FLAGS.a, FLAGS.step_a)
-    step_b, b = saved_params(FLAGS.b, FLAGS.step_b)
+    from sage_jax.training.checkpoint import CheckpointError
+    loaded = []
+    for flag, path, step in (("--a", FLAGS.a, FLAGS.step_a), ("--b", FLAGS.b, FLAGS.step_b)):
+        try:
+            loaded.append(saved_params(path, step))
+        except (CheckpointError, FileNotFoundError, ValueError) as e:
+            raise SystemExit(f"{flag}={path}: cannot read its checkpoint's params ({e})") from None
+    (step_a, a), (step_b, b) = loaded
     result = {"a": FLAGS.a, "step_a": step_a, "b": FLAGS.b, "step_b": step_b, **compare(a, b)}
     if not result["same_model"]:
         print(f"not the same model: {len(result['only_in_a'])} arrays only in --a, {len(result['only_in_b'])} only "

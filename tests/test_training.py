@@ -98,6 +98,8 @@ def test_the_same_config_and_seed_train_the_same_weights_to_the_bit(tmp_path, sy
     out = run(tool + ["--a", str(uninterrupted), "--step_a=3", "--b", str(uninterrupted), "--out", str(tmp_path / "d.json")])
     diff = json.loads((tmp_path / "d.json").read_text())
     assert diff["same_model"] and not diff["identical"] and diff["max_abs_difference"] > 0 and "different" in out.stdout
+    out = run(tool + ["--a", str(tmp_path / "missing"), "--b", str(uninterrupted)], check=False)
+    assert out.returncode != 0 and f"--a={tmp_path / 'missing'}" in out.stderr
     sys.path.insert(0, str(ROOT / "launch"))
     import same_weights
     other = same_weights.compare({"w": np.zeros((2, 3))}, {"w": np.zeros((3, 2)), "b": np.zeros(2)})
