@@ -16,11 +16,16 @@ import numpy as np
 from absl import app, flags
 
 FLAGS = flags.FLAGS
-flags.DEFINE_string("a", None, "First training workdir (or its checkpoints/).", required=True)
-flags.DEFINE_string("b", None, "Second training workdir (or its checkpoints/).", required=True)
-flags.DEFINE_integer("step_a", None, "Step of --a (default: its latest checkpoint).")
-flags.DEFINE_integer("step_b", None, "Step of --b (default: its latest checkpoint).")
-flags.DEFINE_string("out", None, "Output JSON (optional).")
+
+
+def define_flags():
+    """The command line's flags, defined only when run as a script, so that importing ``compare`` (as the
+    tests do) adds no absl flags beside another module's."""
+    flags.DEFINE_string("a", None, "First training workdir (or its checkpoints/).", required=True)
+    flags.DEFINE_string("b", None, "Second training workdir (or its checkpoints/).", required=True)
+    flags.DEFINE_integer("step_a", None, "Step of --a (default: its latest checkpoint).")
+    flags.DEFINE_integer("step_b", None, "Step of --b (default: its latest checkpoint).")
+    flags.DEFINE_string("out", None, "Output JSON (optional).")
 
 
 def saved_params(path, step=None):
@@ -88,4 +93,5 @@ def main(argv):
 
 
 if __name__ == "__main__":
+    define_flags()
     app.run(main)
